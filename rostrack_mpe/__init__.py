@@ -1,0 +1,18 @@
+"""rostrack_mpe: the range-only underwater target tracking world (MPE2-style, batched).
+
+Importing the package registers ``rostrack/tracking-v0`` with PettingZoo, so
+``pettingzoo.make("parallel", "rostrack/tracking-v0")`` and ``make("aec", ...)`` work.
+"""
+
+from pettingzoo import aec_registry, parallel_registry, register
+
+from rostrack_mpe.config import TrackingConfig
+
+ENV_ID = "rostrack/tracking-v0"
+
+if ENV_ID not in parallel_registry:
+    register("parallel", ENV_ID, entry_point="rostrack_mpe.tracking_v0:parallel_env", max_cycles=200)
+if ENV_ID not in aec_registry:
+    register("aec", ENV_ID, entry_point="rostrack_mpe.tracking_v0:env", max_cycles=200)
+
+__all__ = ["ENV_ID", "TrackingConfig"]

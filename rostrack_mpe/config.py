@@ -1,0 +1,185 @@
+"""The one validated configuration shared by every face of the tracking world.
+
+Units follow the paper (section V-A): inside the world 1 unit = 1 km and one step = ``dt_s``
+seconds (30 s). Fields a person types in metres or metres per second carry the unit in their name
+(``depth_m``, ``speed_mps``); they are converted to km once, in the properties at the bottom.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+TARGET_MOTIONS = ("static", "constant_velocity", "random_heading", "levy")
+RANGE_NOISE_MODELS = ("gaussian", "uniform")
+REWARD_FORMS = ("paper", "reference")
+OBSERVATION_LAYOUTS = ("paper", "reference")
+
+# Error thresholds e_th of the paper's reward tests (section V-B), in metres.
+REWARD_PRESETS: dict[str, dict[str, Any]] = {
+    "test1": {"error_threshold_m": 0.0},
+    "test2a": {"error_threshold_m": 1.0},
+    "test2b": {"error_threshold_m": 0.3},
+}
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Every setting of the range-only tracking world; frozen and validated on construction."""
+
+    # --- population
+    num_trackers: int = 1
+    num_targets: int = 1
+    max_cycles: int = 200  # episode length in steps (paper section V-A)
+
+    # --- tracker kinematics (paper eq. 2)
+    dt_s: float = 30.0  # time between range measurements (section V-A)
+    speed_mps: float = 1.0  # constant surface speed (section V-A)
+    max_yaw_step_rad: float = 0.3  # |dpsi| per step for |a| = 1 (public code, section 1.4)
+    yaw_noise_std_rad: float = 0.0  # actuation noise w in dpsi = u + w (eq. 2); 0 as in the public code
+    max_current_mps: float = 0.0  # ocean current: per-episode speed U(0, max), uniform direction
+
+    # --- targets
+    depth_m: float = 15.0  # known target depth (section V-C uses 15 m and 200 m)
+    max_depth_m: float | None = None  # if set, each target's depth is U(depth_m, max_depth_m) per episode
+    target_motion: str = "static"  # the paper's targets are static (section III-B)
+    max_target_speed_mps: float = 0.0  # speed for moving targets: U(0, max) per episode
+    init_min_distance_km: float = 0.04  # initial target distance from tracker 0 (public code: 40 m..1 km)
+    init_max_distance_km: float = 1.0
+    init_area_km: float = 1.0  # trackers start uniform in [-init_area_km, init_area_km]^2
+
+    # --- range measurement (section III-D)
+    range_noise: str = "gaussian"  # paper: Gaussian; public code: uniform
+    range_noise_m: float = 1.0  # sigma (gaussian) or half-width (uniform), metres
+    range_bias: float = 0.01  # systematic +1% on the slant range (sound speed, section V-A)
+    max_range_km: float | None = None  # planar ranges beyond this are missing
+    range_dropout: float = 0.0  # probability that a range is missing
+
+    # --- estimator (section III-E)
+    ls_window: int | None = 30  # last W valid ranges of a target; None = all ranges of the episode
+    ls_min_isotropy: float = 1e-9  # below this 4*det/trace^2 of the observer spread, geometry is degenerate
+
+    # --- observation (section III-F)
+    observation_layout: str = "paper"
+
+    # --- reward (eqs. 6-8)
+    reward_form: str = "paper"
+    reward_lambda: float = 0.01  # lambda (section V-A)
+    distance_threshold_km: float = 0.3  # d_th (section V-A)
+    error_threshold_m: float = 0.3  # e_th; Test 2b by default (section V-B)
+    max_distance_km: float = 1.5  # d_max: beyond it -100 and the episode terminates
+    min_distance_km: float = 0.02  # d_min: closer than this -1 and the episode terminates
+    tracker_collision_km: float = 0.08  # two trackers closer than this: -10, terminate (public code)
+
+    # --- rendering
+    render_size_px: int = 512
+
+    def __post_init__(self) -> None:
+        _check_int(self, "num_trackers", 1, 64)
+        _check_int(self, "num_targets", 1, 64)
+        _check_int(self, "max_cycles", 1, 10_000_000)
+        _check_float(self, "dt_s", 0.0, math.inf, low_open=True)
+        _check_float(self, "speed_mps", 0.0, math.inf, low_open=True)
+        _check_float(self, "max_yaw_step_rad", 0.0, math.pi, low_open=True)
+        _check_float(self, "yaw_noise_std_rad", 0.0, math.pi)
+        _check_float(self, "max_current_mps", 0.0, math.inf)
+        _check_float(self, "depth_m", 0.0, 11_000.0)
+        if self.max_depth_m is not None:
+            _check_float(self, "max_depth_m", self.depth_m, 11_000.0)
+        _check_choice(self, "target_motion", TARGET_MOTIONS)
+        _check_float(self, "max_target_speed_mps", 0.0, math.inf)
+        _check_float(self, "init_min_distance_km", 0.0, math.inf)
+        _check_float(self, "init_max_distance_km", self.init_min_distance_km, math.inf)
+        _check_float(self, "init_area_km", 0.0, math.inf)
+        _check_choice(self, "range_noise", RANGE_NOISE_MODELS)
+        _check_float(self, "range_noise_m", 0.0, math.inf)
+        _check_float(self, "range_bias", -0.5, 0.5)
+        if self.max_range_km is not None:
+            _check_float(self, "max_range_km", 0.0, math.inf, low_open=True)
+        _check_float(self, "range_dropout", 0.0, 1.0, high_open=True)
+        if self.ls_window is not None:
+            _check_int(self, "ls_window", 4, 1_000_000)
+        _check_float(self, "ls_min_isotropy", 0.0, 1.0)
+        _check_choice(self, "observation_layout", OBSERVATION_LAYOUTS)
+        _check_choice(self, "reward_form", REWARD_FORMS)
+        _check_float(self, "reward_lambda", 0.0, math.inf)
+        _check_float(self, "distance_threshold_km", 0.0, math.inf)
+        _check_float(self, "error_threshold_m", 0.0, math.inf)
+        _check_float(self, "max_distance_km", 0.0, math.inf, low_open=True)
+        _check_float(self, "min_distance_km", 0.0, self.max_distance_km)
+        _check_float(self, "tracker_collision_km", 0.0, math.inf)
+        _check_int(self, "render_size_px", 64, 4096)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> TrackingConfig:
+        """The config of one of the paper's reward tests ("test1", "test2a", "test2b")."""
+        if name not in REWARD_PRESETS:
+            raise ValueError(f"unknown preset {name!r}; allowed: {', '.join(REWARD_PRESETS)}")
+        return cls(**{**REWARD_PRESETS[name], **overrides})
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TrackingConfig:
+        """Build from a mapping, rejecting keys that are not fields (a typo is an error)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown TrackingConfig field(s) {unknown}; allowed: {sorted(known)}")
+        return cls(**values)
+
+    def replace(self, **changes: Any) -> TrackingConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    # --- derived quantities in world units (km, steps)
+    @property
+    def step_length_km(self) -> float:
+        """Distance the tracker covers in one step: v * dt (30 m by default)."""
+        return self.speed_mps * self.dt_s / 1000.0
+
+    @property
+    def min_turning_radius_km(self) -> float:
+        """Radius of the polygon flown at full yaw rate: chord / (2 sin(dpsi / 2)) (about 100 m)."""
+        return self.step_length_km / (2.0 * math.sin(self.max_yaw_step_rad / 2.0))
+
+    @property
+    def obs_dim(self) -> int:
+        n, m = self.num_trackers, self.num_targets
+        if self.observation_layout == "paper":
+            return 4 + 2 * m + 2 * (n - 1) + m
+        return 4 + 2 * m + 2 * (n - 1) + m + m + 2
+
+
+def _fail(name: str, value: Any, allowed: str) -> None:
+    raise ValueError(f"TrackingConfig.{name}={value!r} is invalid; allowed: {allowed}")
+
+
+def _check_int(cfg: TrackingConfig, name: str, low: int, high: int) -> None:
+    value = getattr(cfg, name)
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        _fail(name, value, f"an integer in [{low}, {high}]")
+
+
+def _check_float(
+    cfg: TrackingConfig,
+    name: str,
+    low: float,
+    high: float,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    value = getattr(cfg, name)
+    interval = f"{'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+        _fail(name, value, f"a number in {interval}")
+    if value < low or value > high or (low_open and value == low) or (high_open and value == high):
+        _fail(name, value, f"a number in {interval}")
+
+
+def _check_choice(cfg: TrackingConfig, name: str, choices: tuple[str, ...]) -> None:
+    value = getattr(cfg, name)
+    if value not in choices:
+        _fail(name, value, ", ".join(repr(c) for c in choices))

@@ -1,0 +1,225 @@
+"""The physics of the tracking world, written once over a batch axis.
+
+``WorldState`` holds every array with a leading batch axis B (``[B, N, ...]`` for trackers,
+``[B, M, ...]`` for targets). ``TrackingWorld`` advances all B envs in one call: tracker kinematics
+(paper eq. 2), target motion, range measurement (section III-D) and the LS update (section III-E).
+What the agents see and are rewarded for lives in ``scenario.py``; the PettingZoo and vector faces
+are thin wrappers over one ``TrackingWorld``.
+
+Randomness: each env row owns one ``numpy.random.Generator`` (the PettingZoo env's ``np_random``
+for a batch of one). At reset a row draws its initial state and a block of per-step noise (the
+``NoiseTape``) from its generator, and refills the block every ``NoiseTape.block`` steps, so the
+step itself is pure array arithmetic and a row's trajectory depends only on its own seed, never on
+B or on the other rows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from rostrack_mpe.config import TrackingConfig
+from rostrack_mpe.estimator import BatchedLeastSquares
+
+MISSING_RANGE = -1.0  # a range that was not measured (max range or dropout), as in the public code
+LEVY_BETA = 1.9  # Levy exponent of the public code's Mantegna walk (reference section 1.6)
+LEVY_MAX_STEP = 5.0  # clip of the Mantegna step, in units of the target's speed times dt
+
+
+@dataclass
+class WorldState:
+    """All dynamic state of B envs, in km, rad and steps."""
+
+    tracker_pos: np.ndarray  # [B, N, 2]
+    heading: np.ndarray  # [B, N]
+    current: np.ndarray  # [B, 2] ocean-current drift per step
+    target_pos: np.ndarray  # [B, M, 2]
+    target_step: np.ndarray  # [B, M, 2] constant-velocity displacement per step
+    target_speed: np.ndarray  # [B, M] displacement length per step for the random walks
+    depth_km: np.ndarray  # [B, M]
+    in_range_origin: np.ndarray  # [B, N, 2] last position within max range (reference layout)
+    ranges: np.ndarray  # [B, N, M] planar ranges of the last measurement, MISSING_RANGE if none
+    step_count: np.ndarray  # [B] steps since reset
+
+    @classmethod
+    def zeros(cls, num_envs: int, num_trackers: int, num_targets: int) -> WorldState:
+        b, n, m = num_envs, num_trackers, num_targets
+        return cls(
+            tracker_pos=np.zeros((b, n, 2)),
+            heading=np.zeros((b, n)),
+            current=np.zeros((b, 2)),
+            target_pos=np.zeros((b, m, 2)),
+            target_step=np.zeros((b, m, 2)),
+            target_speed=np.zeros((b, m)),
+            depth_km=np.zeros((b, m)),
+            in_range_origin=np.zeros((b, n, 2)),
+            ranges=np.zeros((b, n, m)),
+            step_count=np.zeros(b, dtype=np.int64),
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class NoiseTape:
+    """Per-row blocks of pre-drawn noise, so a step draws nothing from a generator."""
+
+    block_limit = 256
+
+    def __init__(self, config: TrackingConfig, num_envs: int):
+        self.config = config
+        self.block = min(config.max_cycles + 1, self.block_limit)
+        b, k, n, m = num_envs, self.block, config.num_trackers, config.num_targets
+        self.range_noise = np.zeros((b, k, n, m))
+        self.dropout = np.zeros((b, k, n, m)) if config.range_dropout > 0 else None
+        self.yaw = np.zeros((b, k, n)) if config.yaw_noise_std_rad > 0 else None
+        walks = config.target_motion in ("random_heading", "levy")
+        self.target_heading = np.zeros((b, k, m)) if walks else None
+        self.levy_step = np.zeros((b, k, m)) if config.target_motion == "levy" else None
+
+    def fill(self, rows: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        """Draw the next block for each row in ``rows`` from that row's own generator."""
+        cfg = self.config
+        k, n, m = self.block, cfg.num_trackers, cfg.num_targets
+        for row in rows:
+            rng = rngs[row]
+            if cfg.range_noise == "gaussian":
+                self.range_noise[row] = rng.standard_normal((k, n, m))
+            else:
+                self.range_noise[row] = rng.uniform(-1.0, 1.0, (k, n, m))
+            if self.dropout is not None:
+                self.dropout[row] = rng.random((k, n, m))
+            if self.yaw is not None:
+                self.yaw[row] = rng.standard_normal((k, n))
+            if self.target_heading is not None:
+                self.target_heading[row] = rng.uniform(0.0, 2.0 * math.pi, (k, m))
+            if self.levy_step is not None:
+                self.levy_step[row] = _mantegna_steps(rng, (k, m))
+
+
+def _mantegna_steps(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """|step| of a symmetric Levy-stable walk by Mantegna's algorithm, clipped (reference 1.6)."""
+    beta = LEVY_BETA
+    sigma_u = (
+        math.gamma(1 + beta)
+        * math.sin(math.pi * beta / 2)
+        / (math.gamma((1 + beta) / 2) * beta * 2 ** ((beta - 1) / 2))
+    ) ** (1 / beta)
+    u = rng.normal(0.0, sigma_u, shape)
+    v = rng.standard_normal(shape)
+    return np.minimum(np.abs(u) / np.abs(v) ** (1 / beta), LEVY_MAX_STEP)
+
+
+class TrackingWorld:
+    """B tracking envs advanced together: kinematics, target motion, ranges, LS."""
+
+    def __init__(self, config: TrackingConfig, num_envs: int):
+        self.config = config
+        self.num_envs = num_envs
+        self.state = WorldState.zeros(num_envs, config.num_trackers, config.num_targets)
+        self.tape = NoiseTape(config, num_envs)
+        self.estimator = BatchedLeastSquares(
+            num_envs, config.num_targets, config.ls_window, config.ls_min_isotropy
+        )
+        self._depth_km_sq = np.zeros((num_envs, config.num_targets))
+        self._rows = np.arange(num_envs)
+        # One generator per env row; the faces own and (re)seed them.
+        self.rngs: list[np.random.Generator] = [np.random.default_rng(row) for row in range(num_envs)]
+
+    # --- reset
+    def reset_rows(self, rows: np.ndarray) -> None:
+        """Draw a new episode for the envs in ``rows`` and take the first range (step 0)."""
+        rngs = self.rngs
+        cfg = self.config
+        n, m = cfg.num_trackers, cfg.num_targets
+        draws = np.stack([rngs[row].random(3 * n + 5 * m + 2) for row in rows])
+        self.tape.fill(rows, rngs)
+        cut = np.cumsum([2 * n, n, m, m, m, 1, 1, m])
+        pos, heading, dist, bearing, depth, cur_speed, cur_dir, tgt_heading, tgt_speed = np.split(
+            draws, cut, axis=1
+        )
+        s = self.state
+        tracker_pos = (2.0 * pos - 1.0).reshape(len(rows), n, 2) * cfg.init_area_km
+        s.tracker_pos[rows] = tracker_pos
+        s.heading[rows] = 2.0 * math.pi * heading
+        span = cfg.init_max_distance_km - cfg.init_min_distance_km
+        distance = cfg.init_min_distance_km + span * dist
+        angle = 2.0 * math.pi * bearing
+        offset = np.stack((np.cos(angle), np.sin(angle)), axis=-1) * distance[..., None]
+        s.target_pos[rows] = tracker_pos[:, :1, :] + offset  # placed around tracker 0
+        max_depth = cfg.depth_m if cfg.max_depth_m is None else cfg.max_depth_m
+        s.depth_km[rows] = (cfg.depth_m + (max_depth - cfg.depth_m) * depth) / 1000.0
+        self._depth_km_sq[rows] = s.depth_km[rows] ** 2
+        current_per_step = cfg.max_current_mps * cfg.dt_s / 1000.0 * cur_speed
+        cur_angle = 2.0 * math.pi * cur_dir
+        s.current[rows] = np.concatenate((np.cos(cur_angle), np.sin(cur_angle)), axis=1) * current_per_step
+        speed = cfg.max_target_speed_mps * cfg.dt_s / 1000.0 * tgt_speed
+        s.target_speed[rows] = speed
+        moving = cfg.target_motion == "constant_velocity"
+        tgt_angle = 2.0 * math.pi * tgt_heading
+        direction = np.stack((np.cos(tgt_angle), np.sin(tgt_angle)), axis=-1)
+        s.target_step[rows] = direction * speed[..., None] if moving else 0.0
+        s.in_range_origin[rows] = tracker_pos
+        s.step_count[rows] = 0
+        self.estimator.reset_rows(rows, tracker_pos[:, 0, :])
+        self._measure(rows, rows, 0)
+
+    # --- step
+    def step(self, actions: np.ndarray) -> None:
+        """Advance all envs one step; ``actions`` [B, N] already clipped to [-1, 1]."""
+        cfg, s, tape = self.config, self.state, self.tape
+        s.step_count += 1
+        slot = s.step_count % tape.block
+        refill = np.flatnonzero(slot == 0)
+        if refill.size:
+            tape.fill(refill, self.rngs)
+        rows = self._rows
+        # Paper eq. 2: psi_{t+1} = psi_t + dpsi, p_{t+1} = p_t + v g(psi_{t+1}) dt.
+        dpsi = cfg.max_yaw_step_rad * actions
+        if tape.yaw is not None:
+            dpsi = dpsi + cfg.yaw_noise_std_rad * tape.yaw[rows, slot]
+        s.heading = np.remainder(s.heading + dpsi, 2.0 * math.pi)
+        step_len = cfg.step_length_km
+        s.tracker_pos[..., 0] += step_len * np.cos(s.heading) + s.current[:, None, 0]
+        s.tracker_pos[..., 1] += step_len * np.sin(s.heading) + s.current[:, None, 1]
+        self._move_targets(rows, slot)
+        self._measure(slice(None), rows, slot)
+
+    def _move_targets(self, rows: np.ndarray, slot: np.ndarray) -> None:
+        motion, s, tape = self.config.target_motion, self.state, self.tape
+        if motion == "constant_velocity":
+            s.target_pos += s.target_step
+        elif motion in ("random_heading", "levy"):
+            angle = tape.target_heading[rows, slot]
+            length = s.target_speed
+            if motion == "levy":
+                length = length * tape.levy_step[rows, slot]
+            s.target_pos[..., 0] += length * np.cos(angle)
+            s.target_pos[..., 1] += length * np.sin(angle)
+
+    def _measure(self, sel, noise_rows: np.ndarray, slot: np.ndarray | int) -> None:
+        """Range from every tracker to every target (section III-D), then the LS update.
+
+        ``sel`` picks the envs (a slice for all, or the rows being reset); the tape is read at
+        ``[noise_rows, slot]`` for the same envs.
+        """
+        cfg, s, tape = self.config, self.state, self.tape
+        pos = s.tracker_pos[sel]
+        delta = s.target_pos[sel][:, None, :, :] - pos[:, :, None, :]  # [R, N, M, 2]
+        horizontal_sq = delta[..., 0] ** 2 + delta[..., 1] ** 2
+        depth_sq = self._depth_km_sq[sel][:, None, :]
+        slant = np.sqrt(horizontal_sq + depth_sq) * (1.0 + cfg.range_bias)
+        slant = slant + (cfg.range_noise_m / 1000.0) * tape.range_noise[noise_rows, slot]
+        planar = np.sqrt(np.abs(slant * slant - depth_sq))
+        valid = np.ones(planar.shape, dtype=bool)
+        if cfg.max_range_km is not None:
+            valid &= planar <= cfg.max_range_km
+        if tape.dropout is not None:
+            valid &= tape.dropout[noise_rows, slot] >= cfg.range_dropout
+        s.ranges[sel] = np.where(valid, planar, MISSING_RANGE)
+        # Every tracker's range feeds the target's one shared estimator (cooperative LS).
+        for tracker in range(cfg.num_trackers):
+            self.estimator.add(sel, pos[:, tracker, :], planar[:, tracker, :], valid[:, tracker, :])
+        self.estimator.solve(sel, pos[:, 0, :])
