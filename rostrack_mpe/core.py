@@ -21,9 +21,16 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from rostrack_mpe.config import TrackingConfig
-from rostrack_mpe.estimator import BatchedLeastSquares
+from rostrack_mpe import _kernels
+from rostrack_mpe.estimator import MIN_POINTS, PLAUSIBLE_MARGIN_KM, PLAUSIBLE_RANGE_FACTOR, BatchedLeastSquares
 
-MISSING_RANGE = -1.0  # a range that was not measured (max range or dropout), as in the public code
+_MOTION_CODES = {
+    "static": _kernels.MOTION_STATIC,
+    "constant_velocity": _kernels.MOTION_CONSTANT_VELOCITY,
+    "random_heading": _kernels.MOTION_RANDOM_HEADING,
+    "levy": _kernels.MOTION_LEVY,
+}
+MISSING_RANGE = _kernels.MISSING_RANGE
 LEVY_BETA = 1.9  # Levy exponent of the public code's Mantegna walk (reference section 1.6)
 LEVY_MAX_STEP = 5.0  # clip of the Mantegna step, in units of the target's speed times dt
 
@@ -64,7 +71,10 @@ class WorldState:
 
 
 class NoiseTape:
-    """Per-row blocks of pre-drawn noise, so a step draws nothing from a generator."""
+    """Per-row blocks of pre-drawn noise, so a step draws nothing from a generator.
+
+    Streams the config does not use have a zero-length last axis and are never drawn.
+    """
 
     block_limit = 256
 
@@ -72,31 +82,28 @@ class NoiseTape:
         self.config = config
         self.block = min(config.max_cycles + 1, self.block_limit)
         b, k, n, m = num_envs, self.block, config.num_trackers, config.num_targets
-        self.range_noise = np.zeros((b, k, n, m))
-        self.dropout = np.zeros((b, k, n, m)) if config.range_dropout > 0 else None
-        self.yaw = np.zeros((b, k, n)) if config.yaw_noise_std_rad > 0 else None
         walks = config.target_motion in ("random_heading", "levy")
-        self.target_heading = np.zeros((b, k, m)) if walks else None
-        self.levy_step = np.zeros((b, k, m)) if config.target_motion == "levy" else None
+        self.range_noise = np.zeros((b, k, n, m))
+        self.dropout = np.zeros((b, k, n, m if config.range_dropout > 0 else 0))
+        self.yaw = np.zeros((b, k, n if config.yaw_noise_std_rad > 0 else 0))
+        self.target_heading = np.zeros((b, k, m if walks else 0))
+        self.levy_step = np.zeros((b, k, m if config.target_motion == "levy" else 0))
 
     def fill(self, rows: np.ndarray, rngs: list[np.random.Generator]) -> None:
         """Draw the next block for each row in ``rows`` from that row's own generator."""
-        cfg = self.config
-        k, n, m = self.block, cfg.num_trackers, cfg.num_targets
+        gaussian = self.config.range_noise == "gaussian"
         for row in rows:
             rng = rngs[row]
-            if cfg.range_noise == "gaussian":
-                self.range_noise[row] = rng.standard_normal((k, n, m))
-            else:
-                self.range_noise[row] = rng.uniform(-1.0, 1.0, (k, n, m))
-            if self.dropout is not None:
-                self.dropout[row] = rng.random((k, n, m))
-            if self.yaw is not None:
-                self.yaw[row] = rng.standard_normal((k, n))
-            if self.target_heading is not None:
-                self.target_heading[row] = rng.uniform(0.0, 2.0 * math.pi, (k, m))
-            if self.levy_step is not None:
-                self.levy_step[row] = _mantegna_steps(rng, (k, m))
+            shape = self.range_noise.shape[1:]
+            self.range_noise[row] = rng.standard_normal(shape) if gaussian else rng.uniform(-1.0, 1.0, shape)
+            if self.dropout.size:
+                self.dropout[row] = rng.random(self.dropout.shape[1:])
+            if self.yaw.size:
+                self.yaw[row] = rng.standard_normal(self.yaw.shape[1:])
+            if self.target_heading.size:
+                self.target_heading[row] = rng.uniform(0.0, 2.0 * math.pi, self.target_heading.shape[1:])
+            if self.levy_step.size:
+                self.levy_step[row] = _mantegna_steps(rng, self.levy_step.shape[1:])
 
 
 def _mantegna_steps(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
@@ -125,6 +132,7 @@ class TrackingWorld:
         )
         self._depth_km_sq = np.zeros((num_envs, config.num_targets))
         self._rows = np.arange(num_envs)
+        self._motion = _MOTION_CODES[config.target_motion]
         # One generator per env row; the faces own and (re)seed them.
         self.rngs: list[np.random.Generator] = [np.random.default_rng(row) for row in range(num_envs)]
 
@@ -164,62 +172,31 @@ class TrackingWorld:
         s.in_range_origin[rows] = tracker_pos
         s.step_count[rows] = 0
         self.estimator.reset_rows(rows, tracker_pos[:, 0, :])
-        self._measure(rows, rows, 0)
+        self._measure(rows, np.zeros(len(rows), dtype=np.int64))
 
     # --- step
     def step(self, actions: np.ndarray) -> None:
         """Advance all envs one step; ``actions`` [B, N] already clipped to [-1, 1]."""
         cfg, s, tape = self.config, self.state, self.tape
         s.step_count += 1
-        slot = s.step_count % tape.block
-        refill = np.flatnonzero(slot == 0)
+        slots = s.step_count % tape.block
+        refill = np.flatnonzero(slots == 0)
         if refill.size:
             tape.fill(refill, self.rngs)
-        rows = self._rows
-        # Paper eq. 2: psi_{t+1} = psi_t + dpsi, p_{t+1} = p_t + v g(psi_{t+1}) dt.
-        dpsi = cfg.max_yaw_step_rad * actions
-        if tape.yaw is not None:
-            dpsi = dpsi + cfg.yaw_noise_std_rad * tape.yaw[rows, slot]
-        s.heading = np.remainder(s.heading + dpsi, 2.0 * math.pi)
-        step_len = cfg.step_length_km
-        s.tracker_pos[..., 0] += step_len * np.cos(s.heading) + s.current[:, None, 0]
-        s.tracker_pos[..., 1] += step_len * np.sin(s.heading) + s.current[:, None, 1]
-        self._move_targets(rows, slot)
-        self._measure(slice(None), rows, slot)
+        _kernels.advance(
+            actions, slots, s.heading, s.tracker_pos, s.current, cfg.max_yaw_step_rad, cfg.yaw_noise_std_rad,
+            tape.yaw, cfg.step_length_km, self._motion, s.target_pos, s.target_step, s.target_speed,
+            tape.target_heading, tape.levy_step,
+        )  # fmt: skip
+        self._measure(self._rows, slots)
 
-    def _move_targets(self, rows: np.ndarray, slot: np.ndarray) -> None:
-        motion, s, tape = self.config.target_motion, self.state, self.tape
-        if motion == "constant_velocity":
-            s.target_pos += s.target_step
-        elif motion in ("random_heading", "levy"):
-            angle = tape.target_heading[rows, slot]
-            length = s.target_speed
-            if motion == "levy":
-                length = length * tape.levy_step[rows, slot]
-            s.target_pos[..., 0] += length * np.cos(angle)
-            s.target_pos[..., 1] += length * np.sin(angle)
-
-    def _measure(self, sel, noise_rows: np.ndarray, slot: np.ndarray | int) -> None:
-        """Range from every tracker to every target (section III-D), then the LS update.
-
-        ``sel`` picks the envs (a slice for all, or the rows being reset); the tape is read at
-        ``[noise_rows, slot]`` for the same envs.
-        """
-        cfg, s, tape = self.config, self.state, self.tape
-        pos = s.tracker_pos[sel]
-        delta = s.target_pos[sel][:, None, :, :] - pos[:, :, None, :]  # [R, N, M, 2]
-        horizontal_sq = delta[..., 0] ** 2 + delta[..., 1] ** 2
-        depth_sq = self._depth_km_sq[sel][:, None, :]
-        slant = np.sqrt(horizontal_sq + depth_sq) * (1.0 + cfg.range_bias)
-        slant = slant + (cfg.range_noise_m / 1000.0) * tape.range_noise[noise_rows, slot]
-        planar = np.sqrt(np.abs(slant * slant - depth_sq))
-        valid = np.ones(planar.shape, dtype=bool)
-        if cfg.max_range_km is not None:
-            valid &= planar <= cfg.max_range_km
-        if tape.dropout is not None:
-            valid &= tape.dropout[noise_rows, slot] >= cfg.range_dropout
-        s.ranges[sel] = np.where(valid, planar, MISSING_RANGE)
-        # Every tracker's range feeds the target's one shared estimator (cooperative LS).
-        for tracker in range(cfg.num_trackers):
-            self.estimator.add(sel, pos[:, tracker, :], planar[:, tracker, :], valid[:, tracker, :])
-        self.estimator.solve(sel, pos[:, 0, :])
+    def _measure(self, rows: np.ndarray, slots: np.ndarray) -> None:
+        """Ranges from every tracker to every target and the LS update, for ``rows``."""
+        cfg, s, tape, est = self.config, self.state, self.tape, self.estimator
+        _kernels.measure(
+            rows, slots, s.tracker_pos, s.target_pos, self._depth_km_sq, cfg.range_bias,
+            cfg.range_noise_m / 1000.0, tape.range_noise, cfg.max_range_km or 0.0, cfg.range_dropout,
+            tape.dropout, s.ranges, est.sums, est.origin, est.stored_rows, est.total_points,
+            est.last_observer, est.last_range, est.kernel_window, est.estimate, est.has_estimate,
+            est.degenerate, est.min_isotropy, MIN_POINTS, PLAUSIBLE_RANGE_FACTOR, PLAUSIBLE_MARGIN_KM,
+        )  # fmt: skip

@@ -5,30 +5,29 @@ Each range z_i measured from observer (x_i, y_i) gives one row of the unconstrai
     [2 x_i, 2 y_i, -1] . [qx, qy, |q|^2] = x_i^2 + y_i^2 - z_i^2.
 
 Eliminating the free third parameter (Frisch-Waugh) leaves the 2x2 system
-``2 Cov(p) q = Cov(p, b)`` with b_i = x_i^2 + y_i^2 - z_i^2, whose covariances are built from nine
+``2 Cov(p) q = Cov(p, b)`` with b_i = x_i^2 + y_i^2 - z_i^2, whose covariances come from nine
 running sums per (env, target). A sliding window adds the new row and subtracts the one that
-leaves, so one update costs O(1) whatever the window length; every ``window`` insertions the sums
-are rebuilt from the stored rows so rounding cannot drift. Coordinates are stored relative to a
+leaves, so one update costs O(1) whatever the window length; once per lap of the window the sums
+are rebuilt from the stored rows, so rounding cannot drift. Coordinates are stored relative to a
 per-episode origin, which keeps the sums well conditioned (the LS solution is translation
 equivariant, so the answer is unchanged).
 
-Degenerate geometry (collinear observers, too few points, or a solution implausibly far from the
-newest observer) never yields NaN, inf or an 80 km estimate: the previous estimate is kept and
-the ``degenerate`` flag is raised.
+Degenerate geometry never yields NaN, inf or an 80 km estimate: when the observers are nearly
+collinear (isotropy ``4 det Cov / trace Cov^2`` below ``min_isotropy``) or the solution lies
+implausibly far from the newest observer (beyond twice its range plus 100 m), the previous
+estimate is kept and ``degenerate`` is raised. The arithmetic itself is in ``_kernels.py``, shared
+with the world's measurement step.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-MIN_POINTS = 4  # the estimator needs at least 4 ranges (section III-E; public code `numpoints > 3`)
-# An estimate farther from the newest observer than 2 * range + 100 m cannot be right: the target
-# lies at distance z from that observer.
-_PLAUSIBLE_RANGE_FACTOR = 2.0
-_PLAUSIBLE_MARGIN_KM = 0.1
+from rostrack_mpe import _kernels
 
-# Indices into the running sums.
-_N, _X, _Y, _XX, _XY, _YY, _B, _XB, _YB = range(9)
+MIN_POINTS = 4  # the estimator needs at least 4 ranges (section III-E; public code `numpoints > 3`)
+PLAUSIBLE_RANGE_FACTOR = 2.0
+PLAUSIBLE_MARGIN_KM = 0.1
 
 
 class BatchedLeastSquares:
@@ -46,11 +45,14 @@ class BatchedLeastSquares:
         self.estimate = np.zeros(shape + (2,))
         self.has_estimate = np.zeros(shape, dtype=bool)
         self.degenerate = np.zeros(shape, dtype=bool)
-        # Stored rows (x, y, z) relative to the origin, a ring of `window` per (env, target).
-        self.rows = np.zeros(shape + (window if window is not None else 0, 3))
+        # Stored rows (x, y, z) relative to the origin: a ring of `window` per (env, target).
+        self.stored_rows = np.zeros(shape + (window or 0, 3))
         self._envs = np.arange(num_envs)
-        self._env_index = self._envs[:, None]
-        self._target_index = np.arange(num_targets)[None, :]
+
+    @property
+    def kernel_window(self) -> int:
+        """The window as the kernels take it: 0 keeps every point."""
+        return self.window or 0
 
     def num_points(self, sel=slice(None)) -> np.ndarray:
         """Points currently in the LS window, per (env, target)."""
@@ -69,70 +71,20 @@ class BatchedLeastSquares:
     def add(self, sel, observer: np.ndarray, ranges: np.ndarray, valid: np.ndarray) -> None:
         """Add one range per (env, target) of the envs ``sel`` (a slice or index array).
 
-        ``observer`` is [R, 2] (one observer for all targets) in km, ``ranges`` and ``valid``
-        are [R, M]; invalid entries add nothing.
+        ``observer`` is [R, 2] km (one observer for all targets), ``ranges`` and ``valid`` [R, M];
+        invalid entries add nothing.
         """
-        rel = observer[:, None, :] - self.origin[sel]
-        new = _row_terms(rel[..., 0], rel[..., 1], ranges)
-        sums = self.sums[sel] + new * valid[..., None]
-        total = self.total_points[sel]
-        if self.window is not None:
-            slot = total % self.window
-            env = self._env_index[sel]
-            old = self.rows[env, self._target_index, slot]
-            leaving = valid & (total >= self.window)
-            if leaving.any():
-                sums -= _row_terms(old[..., 0], old[..., 1], old[..., 2]) * leaving[..., None]
-            stacked = np.stack((rel[..., 0], rel[..., 1], ranges), axis=-1)
-            self.rows[env, self._target_index, slot] = np.where(valid[..., None], stacked, old)
-        total = total + valid
-        self.total_points[sel] = total
-        self.sums[sel] = sums
-        self.last_observer[sel] = np.where(valid[..., None], observer[:, None, :], self.last_observer[sel])
-        self.last_range[sel] = np.where(valid, ranges, self.last_range[sel])
-        if self.window is not None:
-            refresh = valid & (total % self.window == 0)
-            if refresh.any():
-                self._rebuild_sums(self._envs[sel][refresh.any(axis=1)])
-
-    def _rebuild_sums(self, envs: np.ndarray) -> None:
-        """Recompute the running sums of these envs from their stored rows (no drift)."""
-        full = self.total_points[envs] >= self.window  # [K, M]
-        stored = self.rows[envs]  # [K, M, W, 3]
-        rebuilt = _row_terms(stored[..., 0], stored[..., 1], stored[..., 2]).sum(axis=2)
-        self.sums[envs] = np.where(full[..., None], rebuilt, self.sums[envs])
+        _kernels.ls_add_rows(
+            self._envs[sel], np.asarray(observer, dtype=np.float64), np.asarray(ranges, dtype=np.float64),
+            np.asarray(valid, dtype=bool), self.sums, self.origin, self.stored_rows, self.total_points,
+            self.last_observer, self.last_range, self.kernel_window,
+        )  # fmt: skip
 
     def solve(self, sel, fallback: np.ndarray) -> None:
         """Update the estimates of envs ``sel``; ``fallback`` [R, 2] is used before any estimate."""
-        s = self.sums[sel]
-        n = np.maximum(s[..., _N], 1.0)
-        mx, my, mb = s[..., _X] / n, s[..., _Y] / n, s[..., _B] / n
-        cxx = s[..., _XX] / n - mx * mx
-        cxy = s[..., _XY] / n - mx * my
-        cyy = s[..., _YY] / n - my * my
-        cxb = s[..., _XB] / n - mx * mb
-        cyb = s[..., _YB] / n - my * mb
-        det = cxx * cyy - cxy * cxy
-        trace = cxx + cyy
-        enough = self.num_points(sel) >= MIN_POINTS
-        # Singular geometry makes inf/NaN here; the comparisons below are False for them.
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            isotropy = 4.0 * det / (trace * trace)
-            qx = 0.5 * (cyy * cxb - cxy * cyb) / det
-            qy = 0.5 * (cxx * cyb - cxy * cxb) / det
-            solution = np.stack((qx, qy), axis=-1) + self.origin[sel]
-            distance = np.linalg.norm(solution - self.last_observer[sel], axis=-1)
-            limit = _PLAUSIBLE_RANGE_FACTOR * self.last_range[sel] + _PLAUSIBLE_MARGIN_KM
-            plausible = distance <= limit
-        good = enough & (isotropy >= self.min_isotropy) & plausible
-        has_estimate = self.has_estimate[sel] | good
-        keep_previous = np.where(has_estimate[..., None], self.estimate[sel], fallback[:, None, :])
-        self.estimate[sel] = np.where(good[..., None], solution, keep_previous)
-        self.has_estimate[sel] = has_estimate
-        self.degenerate[sel] = enough & ~good
-
-
-def _row_terms(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """The nine running-sum terms of LS rows (x, y, z): [1, x, y, xx, xy, yy, b, xb, yb]."""
-    b = x * x + y * y - z * z
-    return np.stack((np.ones_like(x), x, y, x * x, x * y, y * y, b, x * b, y * b), axis=-1)
+        _kernels.ls_solve_rows(
+            self._envs[sel], np.asarray(fallback, dtype=np.float64), self.sums, self.origin,
+            self.total_points, self.last_observer, self.last_range, self.kernel_window, self.estimate,
+            self.has_estimate, self.degenerate, self.min_isotropy, MIN_POINTS, PLAUSIBLE_RANGE_FACTOR,
+            PLAUSIBLE_MARGIN_KM,
+        )  # fmt: skip
