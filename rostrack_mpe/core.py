@@ -31,6 +31,7 @@ _MOTION_CODES = {
     "levy": _kernels.MOTION_LEVY,
 }
 MISSING_RANGE = _kernels.MISSING_RANGE
+OTHER_TRACKER_MIN_DISTANCE_KM = 0.3
 LEVY_BETA = 1.9  # Levy exponent of the public code's Mantegna walk (reference section 1.6)
 LEVY_MAX_STEP = 5.0  # clip of the Mantegna step, in units of the target's speed times dt
 
@@ -149,14 +150,23 @@ class TrackingWorld:
             draws, cut, axis=1
         )
         s = self.state
-        tracker_pos = (2.0 * pos - 1.0).reshape(len(rows), n, 2) * cfg.init_area_km
+        # Paper setup (public code reset_world): tracker 0 uniform in the area, each target
+        # 40 m..1 km from it at a uniform bearing. Trackers 1..N-1 start around target 0 at
+        # OTHER_TRACKER_MIN_DISTANCE_KM..1 km, on bearings spread evenly from tracker 0's, so none
+        # begins beyond d_max of the shared estimate or within a collision radius of another.
+        pos = pos.reshape(len(rows), n, 2)
+        tracker_pos = np.empty((len(rows), n, 2))
+        tracker_pos[:, 0, :] = (2.0 * pos[:, 0, :] - 1.0) * cfg.init_area_km
+        target_pos = tracker_pos[:, :1, :] + self._initial_offset(dist, bearing, cfg.init_min_distance_km)
+        if n > 1:
+            first = tracker_pos[:, 0, :] - target_pos[:, 0, :]
+            base = np.arctan2(first[:, 1], first[:, 0])[:, None] / (2.0 * math.pi)
+            spread = (np.arange(1, n) + 0.5 * (pos[:, 1:, 1] - 0.5)) / n
+            offset = self._initial_offset(pos[:, 1:, 0], base + spread, OTHER_TRACKER_MIN_DISTANCE_KM)
+            tracker_pos[:, 1:, :] = target_pos[:, :1, :] + offset
         s.tracker_pos[rows] = tracker_pos
         s.heading[rows] = 2.0 * math.pi * heading
-        span = cfg.init_max_distance_km - cfg.init_min_distance_km
-        distance = cfg.init_min_distance_km + span * dist
-        angle = 2.0 * math.pi * bearing
-        offset = np.stack((np.cos(angle), np.sin(angle)), axis=-1) * distance[..., None]
-        s.target_pos[rows] = tracker_pos[:, :1, :] + offset  # placed around tracker 0
+        s.target_pos[rows] = target_pos
         max_depth = cfg.depth_m if cfg.max_depth_m is None else cfg.max_depth_m
         s.depth_km[rows] = (cfg.depth_m + (max_depth - cfg.depth_m) * depth) / 1000.0
         self._depth_km_sq[rows] = s.depth_km[rows] ** 2
@@ -173,6 +183,14 @@ class TrackingWorld:
         s.step_count[rows] = 0
         self.estimator.reset_rows(rows, tracker_pos[:, 0, :])
         self._measure(rows, np.zeros(len(rows), dtype=np.int64))
+
+    def _initial_offset(self, distance_u: np.ndarray, bearing_u: np.ndarray, min_km: float) -> np.ndarray:
+        """Offsets [..., 2] at U(min_km, init_max) km and bearing 2 pi * bearing_u."""
+        cfg = self.config
+        low = min(min_km, cfg.init_max_distance_km)
+        distance = low + (cfg.init_max_distance_km - low) * distance_u
+        angle = 2.0 * math.pi * bearing_u
+        return np.stack((np.cos(angle), np.sin(angle)), axis=-1) * distance[..., None]
 
     # --- step
     def step(self, actions: np.ndarray) -> None:

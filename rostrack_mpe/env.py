@@ -67,6 +67,8 @@ class TrackingParallelEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.reset()
         self._record_frame()
+        if self.render_mode == "human":
+            self.render()
         return self._per_agent_obs(obs), self._per_agent_info(info)
 
     def step(self, actions: dict[str, Any]):

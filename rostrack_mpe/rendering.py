@@ -137,7 +137,8 @@ class TrackingRenderer:
     ):
         if render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode={render_mode!r} is invalid; allowed: {', '.join(RENDER_MODES)}")
-        if not (isinstance(view_half_width_km, (int, float)) and math.isfinite(view_half_width_km) and view_half_width_km > 0):
+        half = view_half_width_km
+        if isinstance(half, bool) or not isinstance(half, (int, float)) or not math.isfinite(half) or half <= 0:
             raise ValueError(f"view_half_width_km={view_half_width_km!r} is invalid; allowed: a number > 0")
         if isinstance(trail_length, bool) or not isinstance(trail_length, int) or trail_length < 1:
             raise ValueError(f"trail_length={trail_length!r} is invalid; allowed: an integer >= 1")

@@ -1,0 +1,260 @@
+"""Rendering: PettingZoo's render test, what a frame shows, headlessness, and bad modes."""
+
+import os
+
+# Before pygame is imported anywhere: human mode opens its window on SDL's dummy drivers.
+os.environ["SDL_VIDEODRIVER"] = "dummy"
+os.environ["SDL_AUDIODRIVER"] = "dummy"
+os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import textwrap  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pygame  # noqa: E402
+import pytest  # noqa: E402
+from pettingzoo.test import render_test  # noqa: E402
+
+from rostrack_mpe import rendering, tracking_v0  # noqa: E402
+from rostrack_mpe.config import TrackingConfig  # noqa: E402
+from rostrack_mpe.rendering import TrackingRenderer  # noqa: E402
+
+CONFIGS = {
+    "1x1": {},
+    "3trackers_2targets": {"num_trackers": 3, "num_targets": 2},
+}
+
+
+def _colour_near(frame: np.ndarray, xy: np.ndarray, colour, radius: int = 3) -> bool:
+    """Whether ``colour`` is exactly one of the pixels within ``radius`` of pixel (col, row) ``xy``."""
+    col, row = int(round(xy[0])), int(round(xy[1]))
+    h, w = frame.shape[:2]
+    patch = frame[max(0, row - radius) : min(h, row + radius + 1), max(0, col - radius) : min(w, col + radius + 1)]
+    return bool(np.all(patch == np.array(colour, dtype=np.uint8), axis=-1).any())
+
+
+def _colour_count(frame: np.ndarray, colour) -> int:
+    return int(np.all(frame == np.array(colour, dtype=np.uint8), axis=-1).sum())
+
+
+def _circle_actions(env, value=0.5):
+    return {a: np.array([value], np.float32) for a in env.agents}
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_pettingzoo_render_test(name):
+    cfg = CONFIGS[name]
+    render_test(lambda render_mode=None: tracking_v0.env(render_mode=render_mode, **cfg))
+    pygame.display.quit()
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_rgb_array_frame_shows_the_world(name):
+    env = tracking_v0.parallel_env(render_mode="rgb_array", **CONFIGS[name])
+    env.reset(seed=1)
+    size = env.config.render_size_px
+    probe = TrackingRenderer(env.config, "rgb_array")  # same config, so the same camera
+    frame0 = env.render()
+    assert isinstance(frame0, np.ndarray) and frame0.dtype == np.uint8 and frame0.shape == (size, size, 3)
+    assert frame0.flags.c_contiguous and frame0.flags.writeable
+    assert len(np.unique(frame0.reshape(-1, 3), axis=0)) > 10  # not constant
+
+    world = env.world
+    n, m = env.config.num_trackers, env.config.num_targets
+    for j in range(m):
+        assert _colour_near(frame0, probe.to_pixels(world.state.target_pos[0, j]), rendering.target_colour(j))
+    for i in range(n):
+        # The triangle's body sits a little ahead of the tracker's position, along its heading.
+        h = world.state.heading[0, i]
+        ahead = world.state.tracker_pos[0, i] + 0.02 * np.array([np.cos(h), np.sin(h)])
+        assert _colour_near(frame0, probe.to_pixels(ahead), rendering.tracker_colour(i), radius=4)
+    # Scale bar: text-coloured ink (bar, ticks, "500 m") in the bottom-left corner.
+    corner = frame0[-size // 10 :, : size // 4]
+    assert _colour_count(corner, rendering.TEXT) > 20
+    assert probe.scale_bar_m == 500  # a 4 km view gets a 500 m bar
+
+    frames = [frame0]
+    lengths = []
+    for _ in range(30):
+        env.step(_circle_actions(env))
+        frames.append(env.render())
+        lengths.append(env._renderer.trail_length)
+        if not env.agents:
+            break
+    assert lengths == list(range(2, 2 + len(lengths)))  # one recorded position per step
+    assert len(frames) > 10
+    assert all(not np.array_equal(a, b) for a, b in zip(frames, frames[1:]))
+    # The trail grows: more pixels differ from the background as steps go by.
+    off_background = [int(np.any(f != np.array(rendering.BACKGROUND, np.uint8), axis=-1).sum()) for f in frames]
+    assert off_background[-1] > off_background[0]
+    # Reset clears the trail.
+    env.reset(seed=1)
+    assert env._renderer.trail_length == 1
+    assert np.array_equal(env.render(), frame0)
+    env.close()
+
+
+def test_estimate_marker_only_with_an_estimate():
+    env = tracking_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=3)
+    probe = TrackingRenderer(env.config, "rgb_array")
+    est = env.world.estimator
+    colour = rendering.estimate_colour(0)
+    assert not est.has_estimate[0, 0]
+    assert _colour_count(env.render(), colour) == 0
+    for _ in range(40):
+        env.step(_circle_actions(env, 1.0))
+        if est.has_estimate[0, 0]:
+            break
+    assert est.has_estimate[0, 0], "the LS never produced an estimate while circling"
+    frame = env.render()
+    assert _colour_near(frame, probe.to_pixels(est.estimate[0, 0]), colour, radius=2)
+    env.close()
+
+
+def test_render_modes_are_named_when_wrong():
+    for factory in (tracking_v0.parallel_env, tracking_v0.env, tracking_v0.raw_env):
+        with pytest.raises(ValueError, match="human") as error:
+            factory(render_mode="rgb")
+        assert "rgb_array" in str(error.value)
+    with pytest.raises(ValueError, match="rgb_array") as error:
+        TrackingRenderer(TrackingConfig(), "ansi")
+    assert "human" in str(error.value) and "'ansi'" in str(error.value)
+    with pytest.raises(ValueError, match="view_half_width_km"):
+        TrackingRenderer(TrackingConfig(), "rgb_array", view_half_width_km=0.0)
+
+
+def test_no_render_mode_renders_nothing():
+    env = tracking_v0.parallel_env()
+    env.reset(seed=0)
+    assert env.render() is None
+    assert env._renderer is None
+
+
+HEADLESS_SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    import numpy as np
+    from rostrack_mpe import tracking_v0
+    import pygame
+    env = tracking_v0.parallel_env(render_mode="rgb_array", num_trackers=2, num_targets=2)
+    env.reset(seed=1)
+    frames = [env.render()]
+    for _ in range(5):
+        env.step({a: np.array([0.3], np.float32) for a in env.agents})
+        frames.append(env.render())
+    env.close()
+    print(json.dumps({
+        "display": bool(pygame.display.get_init()),
+        "mixer": bool(pygame.mixer.get_init()),
+        "pygame_init": bool(pygame.get_init()),
+        "shape": list(frames[-1].shape),
+        "distinct": len({f.tobytes() for f in frames}),
+    }))
+    """
+)
+
+
+def test_rgb_array_is_headless():
+    """In a fresh interpreter with no display variables, rgb_array never starts display or audio."""
+    hidden = ("DISPLAY", "WAYLAND_DISPLAY")
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("SDL_") and k not in hidden}
+    result = subprocess.run(
+        [sys.executable, "-c", HEADLESS_SCRIPT],
+        capture_output=True,
+        text=True,
+        env=environ,
+        timeout=60,
+        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout.strip().splitlines()[-1])
+    assert report["display"] is False
+    assert report["mixer"] is False
+    assert report["pygame_init"] is False
+    assert report["shape"] == [512, 512, 3]
+    assert report["distinct"] == 6
+
+
+def test_human_mode_opens_a_window_and_close_releases_it():
+    env = tracking_v0.parallel_env(render_mode="human", num_trackers=2, render_size_px=256)
+    env.reset(seed=5)
+    assert env.render() is None
+    assert pygame.display.get_init()
+    assert pygame.display.get_surface().get_size() == (256, 256)
+    out = env.step(_circle_actions(env))  # human mode redraws on every step
+    assert len(out) == 5
+    env.close()
+    assert not pygame.display.get_init()
+
+
+def test_render_size_and_small_sizes():
+    for size in (64, 200, 1024):
+        env = tracking_v0.parallel_env(render_mode="rgb_array", render_size_px=size, num_targets=3)
+        env.reset(seed=2)
+        env.step(_circle_actions(env))
+        frame = env.render()
+        assert frame.shape == (size, size, 3) and frame.dtype == np.uint8
+        env.close()
+
+
+def test_bitmap_font_fallback(monkeypatch):
+    """Without fonts the labels (scale bar in metres, step count) are drawn with built-in glyphs."""
+    monkeypatch.setattr(rendering, "_load_font", lambda size: None)
+    env = tracking_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=4)
+    frame = env.render()
+    size = env.config.render_size_px
+    assert _colour_count(frame[-size // 10 :, : size // 4], rendering.TEXT) > 30  # bar + "500 m"
+    assert _colour_count(frame[: size // 10, : size // 3], rendering.TEXT) > 30  # "step 0/200"
+    env.close()
+
+
+def test_objects_outside_the_view_are_pinned_to_its_edge():
+    cfg = TrackingConfig()
+    env = tracking_v0.parallel_env(config=cfg)
+    env.reset(seed=0)
+    world = env.world
+    world.state.tracker_pos[0] = [[1.5, 0.0]]
+    world.state.target_pos[0] = [[-9.0, 0.5]]
+    renderer = TrackingRenderer(cfg, "rgb_array", view_half_width_km=1.0)
+    renderer.record(world)
+    frame = renderer.render(world)
+    target_edge = frame[:, :12]
+    tracker_edge = frame[:, -12:]
+    assert _colour_count(target_edge, rendering.target_colour(0)) > 0
+    assert _colour_count(tracker_edge, rendering.tracker_colour(0)) > 0
+
+
+def test_renderer_restarts_its_trail_when_the_world_restarts():
+    """A row reset without ``reset()`` (a vector env's auto-reset) starts a new trail."""
+    venv = tracking_v0.vector_env(num_envs=2)
+    venv.reset(seed=0)
+    renderer = TrackingRenderer(venv.config, "rgb_array")
+    renderer.record(venv.world)
+    for _ in range(3):
+        venv.step(np.zeros((2, 1, 1)))
+        renderer.record(venv.world)
+    assert renderer.trail_length == 4
+    venv.reset(seed=0)
+    renderer.record(venv.world)
+    assert renderer.trail_length == 1
+
+
+def test_frames_are_fast():
+    env = tracking_v0.parallel_env(render_mode="rgb_array", num_trackers=3, num_targets=2)
+    env.reset(seed=11)
+    times = []
+    for _ in range(200):
+        if not env.agents:
+            env.reset()
+        env.step(_circle_actions(env, 0.8))
+        start = time.perf_counter()
+        env.render()
+        times.append(time.perf_counter() - start)
+    env.close()
+    # Typically ~1-2 ms at 512 px; the bound is loose so a busy CI machine does not flake.
+    assert np.median(times) < 0.02, f"median frame time {1000 * np.median(times):.1f} ms"
