@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -159,8 +160,9 @@ def _fail(name: str, value: Any, allowed: str) -> None:
 
 def _check_int(cfg: TrackingConfig, name: str, low: int, high: int) -> None:
     value = getattr(cfg, name)
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
         _fail(name, value, f"an integer in [{low}, {high}]")
+    object.__setattr__(cfg, name, int(value))  # numpy integers become plain ints
 
 
 def _check_float(
@@ -171,12 +173,17 @@ def _check_float(
     low_open: bool = False,
     high_open: bool = False,
 ) -> None:
+    """A finite real number in the interval (inf is never a valid setting)."""
     value = getattr(cfg, name)
-    interval = f"{'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-        _fail(name, value, f"a number in {interval}")
+    if high == math.inf:
+        interval = f"a finite number in {'(' if low_open else '['}{low}, inf)"
+    else:
+        interval = f"a number in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        _fail(name, value, interval)
     if value < low or value > high or (low_open and value == low) or (high_open and value == high):
-        _fail(name, value, f"a number in {interval}")
+        _fail(name, value, interval)
+    object.__setattr__(cfg, name, float(value))  # numpy floats become plain floats
 
 
 def _check_choice(cfg: TrackingConfig, name: str, choices: tuple[str, ...]) -> None:

@@ -237,8 +237,11 @@ class PredefinedPath(_Policy):
     divided by ``max_yaw_step_rad``, clipped to [-1, 1]. Stateless.
 
     Before the followed target has an estimate (its slot is exactly zero, the first 3 steps)
-    the tracker turns at the constant rate ``pre_estimate_action`` (default 0.5, a circle of about
-    200 m radius), so the first LS points are not collinear.
+    the tracker turns at the constant rate ``pre_estimate_action`` so the first LS points are not
+    collinear. The default 1 (the tightest, 100 m circle) bends the first four points through
+    0.9 rad; a gentler turn makes the first estimate worse: over 5000 seeded starts the largest
+    first-60-step distance to the estimate was 1.22 km with 1.0, 1.35 km with 0.7 and 1.52 km with
+    0.5 (one d_max termination).
 
     Depth: ``depth_m`` if given; otherwise the depth observed per target (reference layout), or
     ``config.max_depth_m`` if set (random depths: the radius is then right for the deepest one),
@@ -251,7 +254,7 @@ class PredefinedPath(_Policy):
         depth_m: float | None = None,
         radius_km: float | None = None,
         lookahead_km: float | None = None,
-        pre_estimate_action: float = 0.5,
+        pre_estimate_action: float = 1.0,
         target: int | str = "nearest",
     ):
         super().__init__(config)
@@ -323,7 +326,7 @@ class ReferenceOrbit(_Policy):
       (direction kept). The turn ``direction`` is stored per (env, tracker);
     * orbit: ``0.4 (theta + 0.7) direction - (1 - alpha_r)`` with ``theta`` the angle between the
       heading and the bearing (arccos of the unit vectors' dot product, [0, pi]) and
-      ``alpha_r = 64.181 r^-0.872`` (r in metres; 1.0655 at 110 m);
+      ``alpha_r = 64.181 r^-0.872`` (r in metres; 1.065 at 110 m);
     * ``k < 2`` (the first call): -1.
 
     ``reset(mask)`` sets ``k = 0`` and ``direction = -1`` (the public code's ``k == 1`` reset)
@@ -392,7 +395,7 @@ class ReferenceOrbit(_Policy):
             [1.0, np.where(ahead < quarter, 0.0, -1.0), -1.0, np.where(-ahead < quarter, 0.0, 1.0)],
             0.0,
         )
-        approaching = (distance > 2.0 * self.radius_km) | (k < 4) | ~known
+        approaching = (distance > 2.0 * self.radius_km) | (k < 4)
         self.direction = np.where(approaching, new_direction, self.direction)
 
         # Orbit: theta = angle between heading and bearing.
@@ -402,4 +405,4 @@ class ReferenceOrbit(_Policy):
         orbit = 0.4 * (theta + 0.7) * self.direction - (1.0 - self.alpha_r)
 
         action = np.where(approaching, approach, orbit)
-        return np.where(k < 2, -1.0, action)
+        return np.where((k < 2) | ~known, -1.0, action)
