@@ -73,6 +73,13 @@ class TrackingConfig:
     max_distance_km: float = 1.5  # d_max: beyond it -100 and the episode terminates
     min_distance_km: float = 0.02  # d_min: closer than this -1 and the episode terminates
     tracker_collision_km: float = 0.08  # two trackers closer than this: -10, terminate (public code)
+    # Potential-based shaping (Ng et al. 1999) with potential -error_shaping * sum_j log(e_j):
+    # adds error_shaping * (log e_t - shaping_gamma * log e_{t+1}) per step, which leaves the optimal
+    # policy of the reward above unchanged but credits every reduction of the error at once.
+    # 0 gives the paper's reward exactly.
+    error_shaping: float = 0.0
+    shaping_gamma: float = 0.99  # should equal the learner's discount
+    shaping_error_floor_m: float = 0.1  # errors below this count as this in the log
 
     # --- rendering
     render_size_px: int = 512
@@ -111,6 +118,9 @@ class TrackingConfig:
         _check_float(self, "max_distance_km", 0.0, math.inf, low_open=True)
         _check_float(self, "min_distance_km", 0.0, self.max_distance_km)
         _check_float(self, "tracker_collision_km", 0.0, math.inf)
+        _check_float(self, "error_shaping", 0.0, math.inf)
+        _check_float(self, "shaping_gamma", 0.0, 1.0)
+        _check_float(self, "shaping_error_floor_m", 0.0, math.inf, low_open=True)
         _check_int(self, "render_size_px", 64, 4096)
 
     @classmethod

@@ -50,6 +50,7 @@ class WorldState:
     in_range_origin: np.ndarray  # [B, N, 2] last position within max range (reference layout)
     ranges: np.ndarray  # [B, N, M] planar ranges of the last measurement, MISSING_RANGE if none
     step_count: np.ndarray  # [B] steps since reset
+    shaping_potential: np.ndarray  # [B] potential of the reward shaping (scenario.py), 0 if unused
 
     @classmethod
     def zeros(cls, num_envs: int, num_trackers: int, num_targets: int) -> WorldState:
@@ -65,6 +66,7 @@ class WorldState:
             in_range_origin=np.zeros((b, n, 2)),
             ranges=np.zeros((b, n, m)),
             step_count=np.zeros(b, dtype=np.int64),
+            shaping_potential=np.zeros(b),
         )
 
     def arrays(self) -> dict[str, np.ndarray]:

@@ -45,6 +45,15 @@ class TrackingScenario:
         _kernels.estimate_errors(world.estimator.estimate, world.state.target_pos, error)
         return error
 
+    def reset_rows(self, world: TrackingWorld, rows: np.ndarray) -> None:
+        """Start the scenario's own per-env state (the shaping potential) for new episodes."""
+        if self.config.error_shaping > 0.0:
+            world.state.shaping_potential[rows] = self._potential(self.estimate_error_km(world)[rows])
+
+    def _potential(self, error_km: np.ndarray) -> np.ndarray:
+        floor = self.config.shaping_error_floor_m / 1000.0
+        return -self.config.error_shaping * np.log(np.maximum(error_km, floor) / floor).sum(axis=-1)
+
     def reward(self, world: TrackingWorld) -> tuple[np.ndarray, np.ndarray]:
         """Shared reward [B] and termination flags [B] of the step just taken (eqs. 6-8)."""
         cfg, s, est = self.config, world.state, world.estimator
@@ -66,6 +75,11 @@ class TrackingScenario:
                 cfg.min_distance_km, cfg.tracker_collision_km, FAR_PENALTY, REFERENCE_OUT_OF_RANGE_PENALTY,
                 NEAR_PENALTY, TRACKER_COLLISION_PENALTY, reward, terminated,
             )  # fmt: skip
+        if cfg.error_shaping > 0.0:
+            # F = gamma * Phi(s') - Phi(s), with Phi = 0 at a terminal state.
+            potential = np.where(terminated, 0.0, self._potential(error))
+            reward += cfg.shaping_gamma * potential - s.shaping_potential
+            s.shaping_potential[:] = potential
         return reward, terminated
 
     def info(self, world: TrackingWorld) -> dict[str, np.ndarray]:

@@ -65,6 +65,7 @@ class TrackingVectorEnv:
         if seed is not None or not self._seeded:
             self.seed(seed)
         self.world.reset_rows(self._all_rows)
+        self.scenario.reset_rows(self.world, self._all_rows)
         self._obs = self.scenario.observe(self.world)
         return self._obs, self.scenario.info(self.world)
 
@@ -101,7 +102,9 @@ class TrackingVectorEnv:
         infos["final_observation"] = obs
         done = terminated | truncated
         if self.autoreset and done.any():
-            world.reset_rows(np.flatnonzero(done))
+            ended = np.flatnonzero(done)
+            world.reset_rows(ended)
+            self.scenario.reset_rows(world, ended)
             obs = self.scenario.observe(world)
         self._obs = obs
         n = self.num_agents

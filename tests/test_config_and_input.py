@@ -47,6 +47,9 @@ BAD_VALUES = {
     "max_distance_km": ([0.0, -1.5, True, NAN], "a finite number in (0.0, inf)"),
     "min_distance_km": ([-0.02, 1.6, True, NAN], "a number in [0.0, 1.5]"),
     "tracker_collision_km": ([-0.08, True, "0.08", NAN], "a finite number in [0.0, inf)"),
+    "error_shaping": ([-0.1, True, "0.1", NAN, math.inf], "a finite number in [0.0, inf)"),
+    "shaping_gamma": ([-0.1, 1.5, True, NAN], "a number in [0.0, 1.0]"),
+    "shaping_error_floor_m": ([0.0, -1.0, True, NAN], "a finite number in (0.0, inf)"),
     "render_size_px": ([63, 5000, 512.0, True, "512"], "an integer in [64, 4096]"),
 }
 
