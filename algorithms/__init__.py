@@ -1,0 +1,83 @@
+"""Hand-written PyTorch learners for the vector tracking env: DDPG, TD3 and SAC.
+
+    from algorithms import SAC, SACConfig
+    from rostrack_mpe import tracking_v0
+
+    venv = tracking_v0.vector_env(num_envs=8)
+    model = SAC(SACConfig.paper_auto(), venv)
+    model.learn(4_000_000, log_dir="runs/saca", checkpoint_dir="runs/saca/ckpt", resume=True)
+    actions = model.predict(obs)                      # deterministic: tanh(mean)
+    model.save("saca.pt"); model = SAC.load("saca.pt")
+
+Layout: ``base.py`` (config fields, loop, acting, checkpoints), one file per algorithm
+(``ddpg.py``, ``td3.py``, ``sac.py``), ``networks.py``, ``optim.py``, ``buffer.py``, ``noise.py``,
+``schedules.py``, ``multiagent.py`` (parameter sharing / centralised critics), ``logger.py``,
+``checkpoint.py``, ``envs.py`` (Gymnasium adapter and a toy task).
+"""
+
+from algorithms.base import EnvSpec, NonFiniteLossError, OffPolicyConfig, OffPolicyLearner
+from algorithms.checkpoint import latest_checkpoint
+from algorithms.ddpg import DDPG, DDPGConfig
+from algorithms.envs import GymVectorEnv, TargetMatchVectorEnv, make_vector_env
+from algorithms.schedules import BatchSizeSchedule, ExponentialDecay
+from algorithms.sac import SAC, SACConfig
+from algorithms.td3 import TD3, TD3Config
+
+ALGORITHMS: dict[str, type[OffPolicyLearner]] = {"ddpg": DDPG, "td3": TD3, "sac": SAC}
+
+
+def _lookup(name: str) -> type[OffPolicyLearner]:
+    key = name.lower() if isinstance(name, str) else name
+    if key not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {name!r}; allowed: {', '.join(ALGORITHMS)}")
+    return ALGORITHMS[key]
+
+
+def config_class(name: str) -> type[OffPolicyConfig]:
+    """The config dataclass of algorithm ``name`` ("ddpg", "td3" or "sac")."""
+    return _lookup(name).config_class
+
+
+def make_learner(name: str, config: OffPolicyConfig | dict | None = None, env=None) -> OffPolicyLearner:
+    """A learner by name; ``config`` may be the algorithm's config, a dict of its fields, or None (defaults)."""
+    cls = _lookup(name)
+    if isinstance(config, dict):
+        config = cls.config_class.from_dict(config)
+    return cls(config, env)
+
+
+def load_learner(path, env=None) -> OffPolicyLearner:
+    """Load a checkpoint of any of the algorithms (file, or directory of checkpoints)."""
+    from pathlib import Path
+
+    from algorithms import checkpoint as ckpt
+
+    path = Path(path)
+    file = ckpt.latest_checkpoint(path) if path.is_dir() else path
+    if file is None:
+        raise FileNotFoundError(f"no checkpoint_*.pt in {path}")
+    return _lookup(ckpt.load(file)["algorithm"]).load(file, env)
+
+
+__all__ = [
+    "ALGORITHMS",
+    "BatchSizeSchedule",
+    "DDPG",
+    "DDPGConfig",
+    "EnvSpec",
+    "ExponentialDecay",
+    "GymVectorEnv",
+    "NonFiniteLossError",
+    "OffPolicyConfig",
+    "OffPolicyLearner",
+    "SAC",
+    "SACConfig",
+    "TD3",
+    "TD3Config",
+    "TargetMatchVectorEnv",
+    "config_class",
+    "latest_checkpoint",
+    "load_learner",
+    "make_learner",
+    "make_vector_env",
+]

@@ -1,0 +1,676 @@
+"""What DDPG, TD3 and SAC share: the config fields, the training loop, acting, checkpoints, logging.
+
+The loop (``OffPolicyLearner.learn``) follows the paper (Table I) and the public code (reference
+section 3), with per-env auto-reset instead of the public code's "any env done stops all 8":
+
+1. act: uniform random actions in [-1, 1] while fewer than ``random_episodes`` (10,000) episodes
+   have finished, then the policy with exploration;
+2. step the vector env (``num_envs`` = 8 rows); rows whose episode ended are reset inside ``step``,
+   ``infos["final_observation"]`` gives their last observation, which is stored as ``next_obs``;
+3. store every tracker's transition (``algorithms.multiagent``), count finished episodes
+   (env-episodes summed over the rows, as the paper counts them);
+4. each time the count passes a multiple of ``update_every_episodes`` (30), run one update round of
+   ``updates_per_round`` (20) gradient steps on batches sized by the batch schedule (32, doubling
+   every 200,000 episodes up to 2048); updates start as soon as the buffer holds one batch, during
+   the random phase too (as the public code does);
+5. every ``log_every_episodes`` write a row of scalars (``algorithms.logger``) and call the callback;
+6. every ``checkpoint_every_episodes`` write a checkpoint.
+
+Resuming. A checkpoint holds networks, optimisers, log alpha, counters, every generator state
+(replay sampling, random actions, noise, torch sampling), the episode statistics and, unless
+``checkpoint_replay_buffer=False``, the replay buffer. If the env offers ``get_state()`` /
+``set_state()`` (``rostrack_mpe``'s vector env does), its state and the current observations go in
+too, and a resumed run continues the uninterrupted one bit for bit (on CPU). An env without them
+cannot be restored mid-episode, so for such envs every checkpoint is a *sync point*: right after
+writing it the loop resets all env rows with a seed derived from ``(seed, checkpoint number)``, in
+the uninterrupted run as in a resumed one, and the two again agree bit for bit. The episodes
+running at that moment are dropped from the statistics (their transitions stay in the buffer).
+Scheduled checkpoints are sync points even when no checkpoint directory is given, so the learning
+curve does not depend on whether checkpoints are written. With a directory, ``learn()`` also writes
+a checkpoint when it returns (for such envs one more sync point, so that continuing in the same
+process and resuming from that file agree). ``save()`` outside the loop stores the same state; for
+an env without ``get_state`` the learner loaded from it starts the next sync point's episodes.
+
+A loss that turns NaN or infinite stops training with ``NonFiniteLossError`` (naming the gradient
+step and the loss); losses are checked once per update round, before anything can be checkpointed,
+so the last checkpoint on disk is the last good one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from algorithms import checkpoint as ckpt
+from algorithms.logger import EpisodeStats, TrainLogger
+from algorithms.multiagent import MULTI_AGENT_MODES, TorchBatch, make_layout
+from algorithms.schedules import BatchSizeSchedule
+
+DELAY_UNITS = ("gradient_step", "update_round")
+CHECKPOINT_FORMAT = 1
+
+Callback = Callable[["OffPolicyLearner", dict], Any]
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss became NaN or infinite; training stopped before anything else was written."""
+
+    def __init__(self, step: int, loss_name: str, value: float):
+        self.step, self.loss_name, self.value = step, loss_name, value
+        super().__init__(
+            f"{loss_name} is {value} at gradient step {step}; training stopped "
+            "(the last checkpoint on disk, if any, predates this step and is intact)"
+        )
+
+
+# --- validation helpers: each raises ValueError naming the field and the allowed range
+
+
+def check_int(cfg, name: str, low: int, high: int | None = None) -> None:
+    value = getattr(cfg, name)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (high is not None and value > high):
+        allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
+        raise ValueError(f"{name}={value!r} is invalid; allowed: {allowed}")
+
+
+def check_float(cfg, name: str, low: float, high: float, low_open: bool = False, high_open: bool = False) -> None:
+    value = getattr(cfg, name)
+    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok:
+        ok = (value > low if low_open else value >= low) and (value < high if high_open else value <= high)
+    if not ok:
+        interval = f"{'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+        raise ValueError(f"{name}={value!r} is invalid; allowed: a finite number in {interval}")
+
+
+def check_choice(cfg, name: str, choices: tuple[str, ...]) -> None:
+    value = getattr(cfg, name)
+    if value not in choices:
+        raise ValueError(f"{name}={value!r} is invalid; allowed: {', '.join(map(repr, choices))}")
+
+
+@dataclass(frozen=True)
+class OffPolicyConfig:
+    """Fields every off-policy learner has. Defaults are the paper's (Table I) unless noted."""
+
+    # --- run
+    seed: int = 0
+    env_id: str = "tracking"  # used when no env is passed: "tracking", "target-match" or a Gymnasium id
+    env_kwargs: dict = field(default_factory=dict)  # keyword arguments of that env (plain values)
+    num_envs: int = 8  # parallel envs (Table I)
+    device: str = "cpu"
+    # torch.set_num_threads at construction (None: leave it). One thread: the [64, 32] networks gain
+    # nothing from two on this 2-core CPU, and on a busy machine two OpenMP threads made updates up
+    # to 40x slower (spin-waiting; docs/performance.md)
+    torch_threads: int | None = 1
+
+    # --- networks (Table I: [64, 32] for actor and critic)
+    actor_hidden_sizes: tuple[int, ...] = (64, 32)
+    critic_hidden_sizes: tuple[int, ...] = (64, 32)
+    multi_agent: str = "shared"  # "shared" (parameter sharing) or "centralised" (MADDPG critics)
+
+    # --- optimisation (Table I)
+    gamma: float = 0.99
+    tau: float = 0.01  # soft target update rate
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-4
+    max_grad_norm: float | None = None  # global-norm clipping per network; the public code uses 0.5
+    buffer_size: int = 500_000
+    batch_size: BatchSizeSchedule = field(default_factory=BatchSizeSchedule)  # 32 x2 / 200k episodes, <= 2048
+
+    # --- loop schedule (Table I), in finished env-episodes
+    random_episodes: int = 10_000  # uniform random actions before this many episodes
+    update_every_episodes: int = 30
+    updates_per_round: int = 20
+    policy_delay: int = 1  # actor (and target) updates every policy_delay units
+    delay_unit: str = "gradient_step"  # "gradient_step", or "update_round" (public code: rounds of 20 updates)
+
+    # --- bookkeeping
+    log_every_episodes: int = 1000  # public code: ~1000
+    reward_window: int = 100_000  # rolling window of returns (paper Fig. 5: 100,000 episodes)
+    error_window: int = 10_000  # rolling window of estimate errors (paper Fig. 6: 10,000 episodes)
+    error_tail_steps: int = 100  # an episode's error = mean over its last 100 steps (public code)
+    checkpoint_every_episodes: int = 100_000  # public code's save_interval
+    keep_checkpoints: int = 2
+    checkpoint_replay_buffer: bool = True  # needed for a bit-identical resume
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "batch_size", BatchSizeSchedule.coerce(self.batch_size))
+        object.__setattr__(self, "actor_hidden_sizes", tuple(self.actor_hidden_sizes))
+        object.__setattr__(self, "critic_hidden_sizes", tuple(self.critic_hidden_sizes))
+        check_int(self, "seed", 0)
+        if not isinstance(self.env_id, str) or not self.env_id:
+            raise ValueError(f"env_id={self.env_id!r} is invalid; allowed: a non-empty string")
+        if not isinstance(self.env_kwargs, Mapping) or not all(isinstance(k, str) for k in self.env_kwargs):
+            raise ValueError(f"env_kwargs={self.env_kwargs!r} is invalid; allowed: a dict with string keys")
+        object.__setattr__(self, "env_kwargs", dict(self.env_kwargs))
+        check_int(self, "num_envs", 1)
+        if not isinstance(self.device, str):
+            raise ValueError(f"device={self.device!r} is invalid; allowed: a torch device string such as 'cpu'")
+        if self.torch_threads is not None:
+            check_int(self, "torch_threads", 1)
+        for name in ("actor_hidden_sizes", "critic_hidden_sizes"):
+            sizes = getattr(self, name)
+            if not sizes or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in sizes):
+                raise ValueError(f"{name}={sizes!r} is invalid; allowed: a non-empty sequence of integers >= 1")
+        check_choice(self, "multi_agent", MULTI_AGENT_MODES)
+        check_float(self, "gamma", 0.0, 1.0)
+        check_float(self, "tau", 0.0, 1.0, low_open=True)
+        check_float(self, "actor_lr", 0.0, math.inf, low_open=True)
+        check_float(self, "critic_lr", 0.0, math.inf, low_open=True)
+        if self.max_grad_norm is not None:
+            check_float(self, "max_grad_norm", 0.0, math.inf, low_open=True)
+        check_int(self, "buffer_size", 1)
+        if self.batch_size.maximum > self.buffer_size:
+            raise ValueError(
+                f"batch_size reaches {self.batch_size.maximum} but buffer_size={self.buffer_size}; "
+                "allowed: a batch schedule whose maximum is <= buffer_size"
+            )
+        check_int(self, "random_episodes", 0)
+        check_int(self, "update_every_episodes", 1)
+        check_int(self, "updates_per_round", 1)
+        check_int(self, "policy_delay", 1)
+        check_choice(self, "delay_unit", DELAY_UNITS)
+        check_int(self, "log_every_episodes", 1)
+        check_int(self, "reward_window", 1)
+        check_int(self, "error_window", 1)
+        check_int(self, "error_tail_steps", 1)
+        check_int(self, "checkpoint_every_episodes", 1)
+        check_int(self, "keep_checkpoints", 1)
+        if not isinstance(self.checkpoint_replay_buffer, bool):
+            raise ValueError(f"checkpoint_replay_buffer={self.checkpoint_replay_buffer!r} is invalid; allowed: True or False")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]):
+        """Build from a mapping (a checkpoint's or a TOML table), rejecting unknown keys."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; allowed: {sorted(known)}")
+        return cls(**values)
+
+    def replace(self, **changes: Any):
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """The sizes a learner's networks are built for."""
+
+    obs_dim: int
+    action_dim: int
+    num_agents: int
+
+    @classmethod
+    def from_env(cls, env) -> EnvSpec:
+        obs_space, act_space = env.single_observation_space, env.single_action_space
+        if len(obs_space.shape) != 1 or len(act_space.shape) != 1:
+            raise ValueError(
+                f"need flat Box spaces per tracker; got observation {obs_space.shape}, action {act_space.shape}"
+            )
+        if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
+            raise ValueError(
+                f"the learners act in [-1, 1]; this env's action space is {act_space} "
+                "(wrap it in algorithms.envs.GymVectorEnv, which rescales)"
+            )
+        return cls(int(obs_space.shape[0]), int(act_space.shape[0]), int(env.num_agents))
+
+
+def td_target(rewards: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor, gamma: float) -> torch.Tensor:
+    """y = r + gamma (1 - terminated) V(s'). A truncated (time-limit) transition is not terminated,
+    so it bootstraps from V(s') of its real last observation."""
+    return torch.addcmul(rewards, 1.0 - terminated, next_value, value=gamma)
+
+
+def mse_per_head(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Critic loss: the MSE of each head ``q [heads, K, B]`` to ``target [K, B]``, summed over heads
+    and trackers (each head's gradient is that of its own MSE), in one fused kernel."""
+    return torch.nn.functional.mse_loss(q, target.expand_as(q), reduction="sum") / q.shape[-1]
+
+
+def _derived_seed(seed: int, *keys: int) -> int:
+    return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0])
+
+
+class OffPolicyLearner:
+    """Base of DDPG, TD3 and SAC: builds the learner for an env, runs the loop, acts, saves, loads.
+
+    ``env`` is a vector env with the ``rostrack_mpe.tracking_v0.vector_env`` interface, or a
+    zero-argument callable returning one, or None: then ``make_vector_env(config.env_id, ...)`` builds
+    it, except when ``spec`` is given (an inference-only learner, as ``load`` makes; an env is then
+    built from the config only if ``learn`` is called).
+    """
+
+    name: ClassVar[str]
+    config_class: ClassVar[type[OffPolicyConfig]]
+
+    def __init__(self, config: OffPolicyConfig | None = None, env=None, *, spec: EnvSpec | None = None):
+        config = self.config_class() if config is None else config
+        if type(config) is not self.config_class:
+            raise TypeError(f"{type(self).__name__} needs a {self.config_class.__name__}, got {type(config).__name__}")
+        self.config = config
+        if config.torch_threads is not None:
+            torch.set_num_threads(config.torch_threads)
+        self.device = torch.device(config.device)
+        self.env = None
+        if env is not None:
+            self.env = env() if callable(env) and not hasattr(env, "step") else env
+        elif spec is None:
+            self.env = self._make_env()
+        if self.env is not None:
+            env_spec = EnvSpec.from_env(self.env)
+            if spec is not None and spec != env_spec:
+                raise ValueError(f"env has {env_spec}, but the learner was built for {spec}")
+            spec = env_spec
+            self._check_env_rows(self.env)
+        self.spec = spec
+        self.layout = make_layout(config.multi_agent, spec.num_agents, spec.obs_dim, spec.action_dim)
+
+        # independent streams from the one seed: replay sampling, random-phase actions, exploration
+        # noise (DDPG/TD3) or action samples (SAC), predict(deterministic=False), network
+        # initialisation, and torch-side sampling in updates (SAC's actions, TD3's target noise)
+        buffer_seed, action_seed, noise_seed, explore_seed, predict_seed, init_seed, torch_seed = (
+            np.random.SeedSequence(config.seed).spawn(7)
+        )
+        self.replay_buffer = self.layout.make_buffer(config.buffer_size, buffer_seed)
+        self.action_rng = np.random.Generator(np.random.PCG64(action_seed))
+        self.explore_rng = np.random.Generator(np.random.PCG64(explore_seed))
+        self.predict_rng = np.random.Generator(np.random.PCG64(predict_seed))
+        self.torch_generator = torch.Generator(device=self.device).manual_seed(int(torch_seed.generate_state(1)[0]))
+        self._build(torch.Generator(device=self.device).manual_seed(int(init_seed.generate_state(1)[0])), noise_seed)
+        self.stats = EpisodeStats(config.num_envs, config.reward_window, config.error_window, config.error_tail_steps)
+
+        self.num_episodes = 0  # finished env-episodes
+        self.num_env_steps = 0  # env steps (rows x vector steps)
+        self.num_gradient_steps = 0
+        self.num_rounds = 0  # update rounds trained
+        self._rounds_accounted = 0  # multiples of update_every_episodes already handled
+        self._log_index = 0
+        self._checkpoint_index = 0
+        self._sync_index = 0  # env resets at sync points so far (envs without get_state)
+        self._obs: np.ndarray | None = None  # observations of the running episodes
+        self._pending_env_state = None
+        self._loss_sums: dict[str, torch.Tensor] = {}
+        self._loss_counts: dict[str, int] = {}
+
+    # --- hooks of the algorithms
+
+    def _build(self, generator: torch.Generator, noise_seed: np.random.SeedSequence) -> None:
+        """Create networks, target networks, optimisers (and exploration noise)."""
+        raise NotImplementedError
+
+    def _networks(self) -> dict[str, torch.nn.Module]:
+        """Every network with a ``.flat`` buffer, by name (checkpointed)."""
+        raise NotImplementedError
+
+    def _optimizers(self) -> dict:
+        raise NotImplementedError
+
+    def _gradient_step(self, batch: TorchBatch, update_actor: bool) -> dict[str, torch.Tensor]:
+        """One gradient step; returns the detached losses by name."""
+        raise NotImplementedError
+
+    def _update_targets(self) -> None:
+        raise NotImplementedError
+
+    def _policy(self, obs: np.ndarray, mode: str) -> np.ndarray:
+        """Actions ``[K, B, act]`` for actor inputs ``[K or 1, B, obs]`` (numpy); mode is
+        "deterministic", "explore" (training exploration) or "sample" (predict, deterministic=False)."""
+        raise NotImplementedError
+
+    def _extra_state(self) -> dict:
+        return {}
+
+    def _load_extra_state(self, state: dict) -> None:
+        """Restore what ``_extra_state`` saved."""
+
+    def _extra_scalars(self) -> dict[str, float]:
+        return {}
+
+    def _on_episodes_end(self, rows: np.ndarray) -> None:
+        """Env rows whose episode just ended (exploration noise processes restart there)."""
+
+    def _on_env_reset(self) -> None:
+        """All env rows were reset."""
+
+    # --- env handling
+
+    def _make_env(self):
+        from algorithms.envs import make_vector_env
+
+        return make_vector_env(self.config.env_id, self.config.num_envs, **self.config.env_kwargs)
+
+    def _check_env_rows(self, env) -> None:
+        if env.num_envs != self.config.num_envs:
+            raise ValueError(f"env has num_envs={env.num_envs} but config.num_envs={self.config.num_envs}")
+
+    def _require_env(self):
+        if self.env is None:
+            env = self._make_env()
+            if EnvSpec.from_env(env) != self.spec:
+                raise ValueError(f"config.env_id builds an env with {EnvSpec.from_env(env)}, the learner has {self.spec}")
+            self._check_env_rows(env)
+            self.env = env
+        return self.env
+
+    @property
+    def env_is_stateful(self) -> bool:
+        return self.env is not None and hasattr(self.env, "get_state") and hasattr(self.env, "set_state")
+
+    def _reset_env(self) -> None:
+        """Reset every row: seed ``config.seed`` at the start, a derived seed after sync point k."""
+        cfg = self.config
+        seed = cfg.seed if self._sync_index == 0 else _derived_seed(cfg.seed, 1000, self._sync_index)
+        self._obs, _ = self.env.reset(seed=seed)
+        self.stats.reset_rows()
+        self._on_env_reset()
+
+    # --- the loop
+
+    def learn(
+        self,
+        total_episodes: int,
+        callback: Callback | None = None,
+        *,
+        log_dir: str | os.PathLike | None = None,
+        checkpoint_dir: str | os.PathLike | None = None,
+        resume: bool = False,
+        progress_bar: bool = False,
+    ) -> OffPolicyLearner:
+        """Train until ``total_episodes`` env-episodes have finished in all (counting any before a resume).
+
+        ``callback(learner, row)`` runs after every logged row (``row``: the scalars by name plus
+        ``"episodes"``); returning ``False`` stops training. With ``resume=True`` and a checkpoint in
+        ``checkpoint_dir``, training continues from the newest one (the config must be equal).
+        Scheduled checkpoints and a final one go to ``checkpoint_dir`` when given.
+        """
+        if isinstance(total_episodes, bool) or not isinstance(total_episodes, (int, np.integer)) or total_episodes < 1:
+            raise ValueError(f"total_episodes={total_episodes!r} is invalid; allowed: an integer >= 1")
+        resumed_at = None
+        if resume and checkpoint_dir is not None and (latest := ckpt.latest_checkpoint(checkpoint_dir)) is not None:
+            state = ckpt.from_saveable(ckpt.load(latest))
+            self._check_compatible(state)
+            self._load_state(state)
+            resumed_at = self.num_episodes
+        env = self._require_env()
+        if self._pending_env_state is not None:
+            if not self.env_is_stateful:
+                raise ValueError("the checkpoint holds an env state, but this env has no set_state()")
+            env.set_state(self._pending_env_state)
+            self._pending_env_state = None
+        elif self._obs is None:
+            self._reset_env()
+
+        cfg = self.config
+        logger = TrainLogger(log_dir, total_episodes, self.num_episodes, progress_bar, resume_episodes=resumed_at)
+        clock = {"time": time.perf_counter(), "env_steps": self.num_env_steps, "gradient_steps": self.num_gradient_steps}
+        last_saved = self.num_episodes if resumed_at is not None else None
+        try:
+            while self.num_episodes < total_episodes:
+                finished = self._collect_step(env)
+                logger.progress(finished)
+                if not finished:
+                    continue
+                self._run_due_updates()
+                stop = False
+                if self.num_episodes // cfg.log_every_episodes > self._log_index:
+                    self._log_index = self.num_episodes // cfg.log_every_episodes
+                    row = self._log_row(clock)
+                    logger.log(self.num_episodes, row)
+                    stop = callback is not None and callback(self, {"episodes": self.num_episodes, **row}) is False
+                if self.num_episodes // cfg.checkpoint_every_episodes > self._checkpoint_index:
+                    self._checkpoint_index = self.num_episodes // cfg.checkpoint_every_episodes
+                    self._checkpoint(checkpoint_dir)
+                    last_saved = self.num_episodes
+                if stop:
+                    break
+            if checkpoint_dir is not None and last_saved != self.num_episodes:
+                self._checkpoint(checkpoint_dir)
+        finally:
+            logger.close()
+        return self
+
+    def _collect_step(self, env) -> int:
+        """Act, step the env, store the transitions; returns the number of episodes that finished."""
+        obs = self._obs
+        if self.num_episodes < self.config.random_episodes:
+            actions = self.action_rng.uniform(-1.0, 1.0, (obs.shape[0], obs.shape[1], self.spec.action_dim)).astype(np.float32)
+        else:
+            actions = self._act(obs, "explore")
+        next_obs, rewards, terminated, truncated, infos = env.step(actions)
+        final_obs = infos.get("final_observation", next_obs)
+        self.layout.store(self.replay_buffer, obs, actions, rewards, final_obs, terminated, truncated)
+        done = np.logical_or(terminated, truncated).any(axis=1)
+        finished = self.stats.step(rewards, done, infos.get("error_m"))
+        self._obs = next_obs
+        self.num_env_steps += obs.shape[0]
+        if finished:
+            self.num_episodes += finished
+            self._on_episodes_end(done)
+        return finished
+
+    def _run_due_updates(self) -> None:
+        """One round of ``updates_per_round`` steps per multiple of ``update_every_episodes`` passed."""
+        cfg = self.config
+        due = self.num_episodes // cfg.update_every_episodes
+        while self._rounds_accounted < due:
+            self._rounds_accounted += 1
+            batch_size = cfg.batch_size(self.num_episodes)
+            if len(self.replay_buffer) >= batch_size:
+                self.train(cfg.updates_per_round, batch_size)
+
+    def train(self, gradient_steps: int, batch_size: int | None = None) -> None:
+        """One update round: ``gradient_steps`` gradient steps on fresh batches from the replay buffer.
+
+        Actor (and target) updates follow ``policy_delay`` counted in gradient steps, or, with
+        ``delay_unit="update_round"``, in rounds (the actor trains in every ``policy_delay``-th round
+        and the targets are soft-updated once at the end of every round, as the public code does).
+        """
+        cfg = self.config
+        batch_size = cfg.batch_size(self.num_episodes) if batch_size is None else batch_size
+        per_round = cfg.delay_unit == "update_round"
+        actor_round = self.num_rounds % cfg.policy_delay == 0
+        losses: dict[str, list[tuple[int, torch.Tensor]]] = {}
+        for _ in range(gradient_steps):
+            self.num_gradient_steps += 1
+            update_actor = actor_round if per_round else self.num_gradient_steps % cfg.policy_delay == 0
+            batch = self.layout.to_torch(self.replay_buffer.sample(batch_size), self.device)
+            for name, value in self._gradient_step(batch, update_actor).items():
+                losses.setdefault(name, []).append((self.num_gradient_steps, value))
+            if update_actor and not per_round:
+                self._update_targets()
+        if per_round:
+            self._update_targets()
+        self.num_rounds += 1
+        self._accumulate_losses(losses)
+
+    def _accumulate_losses(self, losses: dict[str, list[tuple[int, torch.Tensor]]]) -> None:
+        """Check the round's losses (one sync per round) and add them to the running sums."""
+        first_bad = None
+        stacked = {}
+        for name, items in losses.items():
+            values = torch.stack([value for _, value in items])
+            finite = torch.isfinite(values)
+            if not bool(finite.all()):
+                i = int(torch.nonzero(~finite)[0, 0])
+                if first_bad is None or items[i][0] < first_bad[0]:
+                    first_bad = (items[i][0], name, float(values[i]))
+            stacked[name] = values
+        if first_bad is not None:
+            raise NonFiniteLossError(*first_bad)
+        for name, values in stacked.items():
+            self._loss_sums[name] = self._loss_sums.get(name, 0.0) + values.sum()
+            self._loss_counts[name] = self._loss_counts.get(name, 0) + len(values)
+
+    def _log_row(self, clock: dict) -> dict[str, float]:
+        now = time.perf_counter()
+        elapsed = max(now - clock["time"], 1e-9)
+        row = dict(self.stats.scalars())
+        row.update(self._extra_scalars())
+        for name, total in self._loss_sums.items():
+            row[f"train/{name}"] = float(total) / self._loss_counts[name]
+        self._loss_sums.clear()
+        self._loss_counts.clear()
+        row["train/batch_size"] = float(self.config.batch_size(self.num_episodes))
+        row["train/gradient_steps"] = float(self.num_gradient_steps)
+        row["time/episodes"] = float(self.num_episodes)
+        row["time/env_steps"] = float(self.num_env_steps)
+        row["time/sps"] = (self.num_env_steps - clock["env_steps"]) / elapsed
+        row["time/gradient_steps_per_s"] = (self.num_gradient_steps - clock["gradient_steps"]) / elapsed
+        clock.update(time=now, env_steps=self.num_env_steps, gradient_steps=self.num_gradient_steps)
+        return row
+
+    def _checkpoint(self, checkpoint_dir: str | os.PathLike | None) -> None:
+        """Write a checkpoint (if a directory is given); for envs without get_state, also a sync point."""
+        if checkpoint_dir is not None:
+            ckpt.atomic_save(self._state_dict(), ckpt.checkpoint_path(checkpoint_dir, self.num_episodes))
+            ckpt.prune(checkpoint_dir, self.config.keep_checkpoints)
+        if not self.env_is_stateful:
+            self._sync_index += 1
+            self._reset_env()
+
+    # --- acting
+
+    def _act(self, obs: np.ndarray, mode: str) -> np.ndarray:
+        """Env-shaped actions ``[B, N', act]`` for observations ``[B, N', obs]`` (float32 numpy)."""
+        actions = self._policy(self.layout.policy_obs(obs), mode)
+        return np.ascontiguousarray(self.layout.env_actions(actions, obs.shape), dtype=np.float32)
+
+    def predict(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """Actions for observations ``[obs_dim]``, ``[N, obs_dim]`` or ``[B, N, obs_dim]``; the result has
+        the same leading shape and last axis ``action_dim``. Evaluation uses ``deterministic=True``:
+        mu(o) for DDPG/TD3, tanh(mean) for SAC. ``deterministic=False`` samples the SAC policy, or
+        adds Gaussian noise of the current exploration scale for DDPG/TD3, from generators separate
+        from training's."""
+        array = np.asarray(obs, dtype=np.float32)
+        if array.ndim not in (1, 2, 3) or array.shape[-1] != self.spec.obs_dim:
+            raise ValueError(
+                f"obs has shape {array.shape}; expected [obs_dim], [N, obs_dim] or [B, N, obs_dim] with obs_dim={self.spec.obs_dim}"
+            )
+        batched = array.reshape((1,) * (3 - array.ndim) + array.shape)
+        if self.config.multi_agent == "centralised" and batched.shape[1] != self.spec.num_agents:
+            raise ValueError(
+                f"with per-tracker actors the tracker axis must have {self.spec.num_agents} entries; got shape {array.shape}"
+            )
+        actions = self._act(np.ascontiguousarray(batched), "deterministic" if deterministic else "sample")
+        return actions.reshape(array.shape[:-1] + (self.spec.action_dim,))
+
+    # --- checkpoints
+
+    def save(self, path: str | os.PathLike, include_replay_buffer: bool | None = None) -> Path:
+        """Write everything needed to continue training to ``path``, atomically."""
+        return ckpt.atomic_save(self._state_dict(include_replay_buffer), path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, env=None) -> OffPolicyLearner:
+        """A learner from a checkpoint file, or from the newest checkpoint in a directory.
+
+        Without ``env`` the learner can ``predict`` at once; ``learn`` builds the env from the config.
+        """
+        path = Path(path)
+        if path.is_dir():
+            latest = ckpt.latest_checkpoint(path)
+            if latest is None:
+                raise FileNotFoundError(f"no checkpoint_*.pt in {path}")
+            path = latest
+        state = ckpt.from_saveable(ckpt.load(path))
+        if state.get("algorithm") != cls.name:
+            raise ValueError(f"{path} holds a {state.get('algorithm')!r} learner, not {cls.name!r}")
+        learner = cls(cls.config_class.from_dict(state["config"]), env=env, spec=EnvSpec(**state["spec"]))
+        learner._load_state(state)
+        return learner
+
+    def _check_compatible(self, state: dict) -> None:
+        if state.get("algorithm") != self.name:
+            raise ValueError(f"the checkpoint holds a {state.get('algorithm')!r} learner, not {self.name!r}")
+        mine = self.config.to_dict()
+        differing = sorted(k for k in set(mine) | set(state["config"]) if mine.get(k) != state["config"].get(k))
+        if differing:
+            raise ValueError(f"cannot resume: the checkpoint's config differs in {differing}")
+        if EnvSpec(**state["spec"]) != self.spec:
+            raise ValueError(f"cannot resume: the checkpoint was built for {state['spec']}, the learner for {self.spec}")
+
+    def _state_dict(self, include_replay_buffer: bool | None = None) -> dict:
+        for name, net in self._networks().items():
+            if not bool(torch.isfinite(net.flat.data).all()):
+                raise RuntimeError(f"refusing to checkpoint non-finite parameters of {name}")
+        include = self.config.checkpoint_replay_buffer if include_replay_buffer is None else include_replay_buffer
+        # how a loaded learner gets its env back: the saved env state, or a reset with the seed of sync
+        # point ``sync_index`` (the next one, when the running episodes cannot be saved)
+        if self._pending_env_state is not None:
+            env_state, obs, sync_index = self._pending_env_state, self._obs, self._sync_index
+        elif self._obs is None:
+            env_state, obs, sync_index = None, None, self._sync_index
+        elif self.env_is_stateful:
+            env_state, obs, sync_index = self.env.get_state(), self._obs.copy(), self._sync_index
+        else:
+            env_state, obs, sync_index = None, None, self._sync_index + 1
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "algorithm": self.name,
+            "config": self.config.to_dict(),
+            "spec": dataclasses.asdict(self.spec),
+            "networks": {name: net.flat.data.detach().cpu().clone() for name, net in self._networks().items()},
+            "optimizers": {name: opt.state_dict() for name, opt in self._optimizers().items()},
+            "extra": self._extra_state(),
+            "counters": {
+                "num_episodes": self.num_episodes,
+                "num_env_steps": self.num_env_steps,
+                "num_gradient_steps": self.num_gradient_steps,
+                "num_rounds": self.num_rounds,
+                "rounds_accounted": self._rounds_accounted,
+                "log_index": self._log_index,
+                "checkpoint_index": self._checkpoint_index,
+                "sync_index": sync_index,
+            },
+            "rng": {
+                "torch": self.torch_generator.get_state(),
+                "actions": self.action_rng.bit_generator.state,
+                "explore": self.explore_rng.bit_generator.state,
+                "predict": self.predict_rng.bit_generator.state,
+            },
+            "stats": self.stats.state_dict(),
+            "loss_sums": {k: float(v) for k, v in self._loss_sums.items()},
+            "loss_counts": dict(self._loss_counts),
+            "obs": obs,
+            "env_state": env_state,
+            "replay_buffer": self.replay_buffer.state_dict() if include else None,
+        }
+        return ckpt.to_saveable(state)
+
+    def _load_state(self, state: dict) -> None:
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"unsupported checkpoint format {state.get('format')!r}; this code reads {CHECKPOINT_FORMAT}")
+        for name, net in self._networks().items():
+            net.flat.data.copy_(state["networks"][name])
+        for name, opt in self._optimizers().items():
+            opt.load_state_dict(state["optimizers"][name])
+        self._load_extra_state(state["extra"])
+        c = state["counters"]
+        self.num_episodes, self.num_env_steps = c["num_episodes"], c["num_env_steps"]
+        self.num_gradient_steps, self.num_rounds = c["num_gradient_steps"], c["num_rounds"]
+        self._rounds_accounted, self._log_index = c["rounds_accounted"], c["log_index"]
+        self._checkpoint_index, self._sync_index = c["checkpoint_index"], c["sync_index"]
+        self.torch_generator.set_state(state["rng"]["torch"])
+        self.action_rng.bit_generator.state = state["rng"]["actions"]
+        self.explore_rng.bit_generator.state = state["rng"]["explore"]
+        self.predict_rng.bit_generator.state = state["rng"]["predict"]
+        self.stats.load_state_dict(state["stats"])
+        self._loss_sums = {k: torch.tensor(v) for k, v in state["loss_sums"].items()}
+        self._loss_counts = dict(state["loss_counts"])
+        if state["replay_buffer"] is not None:
+            self.replay_buffer.load_state_dict(state["replay_buffer"])
+        self._obs = state["obs"]
+        self._pending_env_state = state["env_state"]

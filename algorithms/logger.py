@@ -1,0 +1,242 @@
+"""Training statistics: episode windows, TensorBoard scalars, a JSONL copy and a progress bar.
+
+Every logged row goes to TensorBoard (``torch.utils.tensorboard.SummaryWriter``, x axis = finished
+env-episodes, as the paper's figures count them) and, identically, as one JSON object per line to
+``<log_dir>/metrics.jsonl``. A row is written every ``log_every_episodes`` episodes and once at the
+end of ``learn()``. The scalar names are fixed:
+
+==================================  =====================================================================
+name                                meaning
+==================================  =====================================================================
+``rollout/episode_reward_mean``     mean return (sum of rewards; shared reward, so any tracker's) of the
+                                    last ``reward_window`` finished episodes (paper: 100,000)
+``rollout/episode_reward_std``      SD of the same returns
+``rollout/episode_length_mean``     mean length in steps of the same episodes
+``rollout/estimate_error_m_mean``   mean over the last ``error_window`` episodes (paper: 10,000) of the
+                                    episode's target estimate error in metres: ``infos["error_m"]``
+                                    averaged over targets and over the episode's last
+                                    ``error_tail_steps`` steps (public code: 100); only with envs that
+                                    report ``error_m``
+``rollout/estimate_error_m_std``    SD of the same per-episode errors
+``rollout/exploration_noise``       current noise scale (DDPG, TD3)
+``train/critic_loss``               mean over the gradient steps since the previous row of the critic
+                                    loss: MSE to the TD target, summed over twin heads and trackers
+``train/actor_loss``                mean actor loss over the actor updates since the previous row
+``train/alpha``                     entropy coefficient (SAC; mean over trackers' alphas)
+``train/alpha_loss``                mean temperature loss since the previous row (SAC(a))
+``train/batch_size``                batch size now (the schedule's value)
+``train/gradient_steps``            gradient steps so far
+``time/episodes``                   finished env-episodes so far
+``time/env_steps``                  env steps so far (one per env row per vector step)
+``time/sps``                        env steps per second since the previous row, whole loop
+                                    (acting, env, replay, updates, logging)
+``time/gradient_steps_per_s``       gradient steps per second since the previous row, whole loop
+==================================  =====================================================================
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+SCALARS = (
+    "rollout/episode_reward_mean",
+    "rollout/episode_reward_std",
+    "rollout/episode_length_mean",
+    "rollout/estimate_error_m_mean",
+    "rollout/estimate_error_m_std",
+    "rollout/exploration_noise",
+    "train/critic_loss",
+    "train/actor_loss",
+    "train/alpha",
+    "train/alpha_loss",
+    "train/batch_size",
+    "train/gradient_steps",
+    "time/episodes",
+    "time/env_steps",
+    "time/sps",
+    "time/gradient_steps_per_s",
+)
+
+
+class RollingWindow:
+    """The last ``capacity`` values of a stream, for mean and SD."""
+
+    def __init__(self, capacity: int):
+        self.values = np.zeros(capacity, np.float64)
+        self.count = 0
+        self.pos = 0
+
+    def extend(self, values: np.ndarray) -> None:
+        for value in values:
+            self.values[self.pos] = value
+            self.pos = (self.pos + 1) % len(self.values)
+        self.count = min(self.count + len(values), len(self.values))
+
+    def __len__(self) -> int:
+        return self.count
+
+    def mean(self) -> float:
+        return float(self.values[: self.count].mean()) if self.count else float("nan")
+
+    def std(self) -> float:
+        return float(self.values[: self.count].std()) if self.count else float("nan")
+
+    def state_dict(self) -> dict:
+        return {"values": self.values[: self.count].copy(), "pos": self.pos, "count": self.count}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.count, self.pos = int(state["count"]), int(state["pos"])
+        self.values[: self.count] = state["values"]
+
+
+class EpisodeStats:
+    """Per-row accumulators of the running episodes and windows over the finished ones."""
+
+    def __init__(self, num_envs: int, reward_window: int, error_window: int, error_tail_steps: int):
+        self.returns = np.zeros(num_envs, np.float64)
+        self.lengths = np.zeros(num_envs, np.int64)
+        self.error_tail = np.zeros((num_envs, error_tail_steps), np.float64)
+        self.reward_window = RollingWindow(reward_window)
+        self.length_window = RollingWindow(reward_window)
+        self.error_window = RollingWindow(error_window)
+        self._rows = np.arange(num_envs)
+
+    def reset_rows(self) -> None:
+        """Forget the running episodes (all env rows were reset)."""
+        self.returns[:] = 0.0
+        self.lengths[:] = 0
+
+    def step(self, rewards: np.ndarray, done: np.ndarray, error_m: np.ndarray | None) -> int:
+        """Account one vector step: ``rewards [B, N]``, ``done [B]``, ``error_m [B, M]`` or None.
+        Returns the number of episodes that finished in this step. (Sums over trackers and targets
+        per step, divided once per episode: ``np.mean`` costs more than the rest of this method.)"""
+        np.add(self.returns, np.add.reduce(rewards, axis=1), out=self.returns)
+        tail = self.error_tail.shape[1]
+        if error_m is not None:
+            self.error_tail[self._rows, self.lengths % tail] = np.add.reduce(error_m, axis=1)
+        self.lengths += 1
+        if not done.any():
+            return 0
+        rows = np.flatnonzero(done)
+        self.reward_window.extend(self.returns[rows] / rewards.shape[1])
+        self.length_window.extend(self.lengths[rows])
+        if error_m is not None:
+            for row in rows:
+                self.error_window.extend([self.error_tail[row, : min(self.lengths[row], tail)].mean() / error_m.shape[1]])
+        self.returns[rows] = 0.0
+        self.lengths[rows] = 0
+        return len(rows)
+
+    def scalars(self) -> dict[str, float]:
+        out = {
+            "rollout/episode_reward_mean": self.reward_window.mean(),
+            "rollout/episode_reward_std": self.reward_window.std(),
+            "rollout/episode_length_mean": self.length_window.mean(),
+        }
+        if len(self.error_window):
+            out["rollout/estimate_error_m_mean"] = self.error_window.mean()
+            out["rollout/estimate_error_m_std"] = self.error_window.std()
+        return out
+
+    def state_dict(self) -> dict:
+        return {
+            "returns": self.returns.copy(),
+            "lengths": self.lengths.copy(),
+            "error_tail": self.error_tail.copy(),
+            "reward_window": self.reward_window.state_dict(),
+            "length_window": self.length_window.state_dict(),
+            "error_window": self.error_window.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.returns[:] = state["returns"]
+        self.lengths[:] = state["lengths"]
+        self.error_tail[:] = state["error_tail"]
+        self.reward_window.load_state_dict(state["reward_window"])
+        self.length_window.load_state_dict(state["length_window"])
+        self.error_window.load_state_dict(state["error_window"])
+
+
+class TrainLogger:
+    """Writes rows to TensorBoard and ``metrics.jsonl`` under ``log_dir`` (nothing if None) and drives a
+    tqdm bar (ETA, reward, error, SPS) when ``progress_bar``.
+
+    ``resume_episodes``: the run resumes from a checkpoint taken after that many episodes; rows logged
+    later by the interrupted run are dropped from the JSONL copy and purged from TensorBoard, so the
+    curves show one continuous run.
+    """
+
+    def __init__(
+        self,
+        log_dir: str | os.PathLike | None,
+        total_episodes: int,
+        episodes: int,
+        progress_bar: bool = False,
+        resume_episodes: int | None = None,
+    ):
+        self.writer = None
+        self.jsonl = None
+        if log_dir is not None:
+            log_dir = Path(log_dir)
+            log_dir.mkdir(parents=True, exist_ok=True)
+            path = log_dir / "metrics.jsonl"
+            if resume_episodes is not None and path.exists():
+                _truncate_jsonl(path, resume_episodes)
+            self.jsonl = open(path, "a", encoding="utf-8")
+            from torch.utils.tensorboard import SummaryWriter
+
+            purge = None if resume_episodes is None else resume_episodes + 1
+            self.writer = SummaryWriter(str(log_dir), purge_step=purge)
+        self.bar = None
+        if progress_bar:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total_episodes, initial=min(episodes, total_episodes), unit="ep", dynamic_ncols=True)
+
+    def log(self, episodes: int, scalars: dict[str, float]) -> None:
+        if self.writer is not None:
+            for name, value in scalars.items():
+                self.writer.add_scalar(name, value, episodes)
+        if self.jsonl is not None:
+            row = {"episodes": episodes, **{k: (None if np.isnan(v) else v) for k, v in scalars.items()}}
+            self.jsonl.write(json.dumps(row) + "\n")
+            self.jsonl.flush()
+        if self.bar is not None:
+            postfix = {"reward": f"{scalars.get('rollout/episode_reward_mean', float('nan')):.3g}"}
+            if "rollout/estimate_error_m_mean" in scalars:
+                postfix["err_m"] = f"{scalars['rollout/estimate_error_m_mean']:.3g}"
+            postfix["sps"] = f"{scalars.get('time/sps', float('nan')):.0f}"
+            self.bar.set_postfix(postfix, refresh=False)
+
+    def progress(self, finished: int) -> None:
+        if self.bar is not None and finished:
+            self.bar.update(finished)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.flush()
+            self.writer.close()
+        if self.jsonl is not None:
+            self.jsonl.close()
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _truncate_jsonl(path: Path, max_episodes: int) -> None:
+    """Keep only the rows logged at or before ``max_episodes`` (atomic rewrite)."""
+    kept = []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            try:
+                if json.loads(line)["episodes"] <= max_episodes:
+                    kept.append(line)
+            except (ValueError, KeyError):
+                continue
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.writelines(kept)
+    os.replace(tmp, path)

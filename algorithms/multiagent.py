@@ -1,0 +1,155 @@
+"""How N trackers map onto networks, replay rows and batches.
+
+Two layouts, chosen by ``multi_agent`` in the config:
+
+``"shared"`` (default): parameter sharing. One actor and one critic (pair) serve every tracker; the
+critic sees one tracker's (observation, action). Each tracker's transition is stored as its own
+replay row, so a batch of 32 is 32 tracker-transitions. With one tracker this is plain DDPG/TD3/SAC.
+
+``"centralised"``: MADDPG-style (Lowe et al. 2017), as the public code does. One actor per tracker,
+acting on its own observation, and one critic (pair) per tracker that sees all N observations and
+all N actions, ``[o_1, ..., o_N, a_1, ..., a_N]`` (the public code's order). A replay row is the
+joint transition of one env. In the actor update tracker i's critic gets tracker i's fresh action
+with gradient and the other trackers' fresh actions detached (public code, section 4.2).
+
+The learners see ``K`` = number of policies (1 shared, N centralised) as the leading ensemble axis:
+actor tensors are ``[K, batch, ...]``, rewards and flags ``[K, batch]``, critic inputs
+``[1 or K, batch, features]`` (1 when all K critics see the same input).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from algorithms.buffer import ReplayBatch, ReplayBuffer
+
+MULTI_AGENT_MODES = ("shared", "centralised")
+
+
+class TorchBatch(NamedTuple):
+    """A replay batch arranged for the networks (see the module docstring for the shapes)."""
+
+    actor_obs: torch.Tensor  # [K, B, obs_dim]
+    actor_next_obs: torch.Tensor  # [K, B, obs_dim]
+    critic_obs: torch.Tensor  # [B, critic obs features]
+    critic_next_obs: torch.Tensor  # [B, critic obs features]
+    actions: torch.Tensor  # [K, B, action_dim], the stored actions
+    rewards: torch.Tensor  # [K, B]
+    terminated: torch.Tensor  # [K, B] float 0/1
+    truncated: torch.Tensor  # [K, B] float 0/1
+
+
+class SharedLayout:
+    """Parameter sharing: K = 1, one replay row per tracker."""
+
+    def __init__(self, num_agents: int, obs_dim: int, action_dim: int):
+        self.num_agents, self.obs_dim, self.action_dim = num_agents, obs_dim, action_dim
+        self.num_policies = 1
+        self.critic_in_dim = obs_dim + action_dim
+
+    def make_buffer(self, capacity: int, seed) -> ReplayBuffer:
+        return ReplayBuffer(capacity, (self.obs_dim,), (self.action_dim,), (), seed=seed)
+
+    def rows_per_step(self, num_envs: int) -> int:
+        return num_envs * self.num_agents
+
+    def store(self, buffer: ReplayBuffer, obs, actions, rewards, next_obs, terminated, truncated) -> None:
+        """Env arrays ``[B, N, ...]`` become ``B * N`` rows."""
+        rows = obs.shape[0] * self.num_agents
+        buffer.add(
+            obs.reshape(rows, self.obs_dim),
+            actions.reshape(rows, self.action_dim),
+            rewards.reshape(rows),
+            next_obs.reshape(rows, self.obs_dim),
+            terminated.reshape(rows),
+            truncated.reshape(rows),
+        )
+
+    def to_torch(self, batch: ReplayBatch, device: torch.device) -> TorchBatch:
+        obs, actions, rewards, next_obs, terminated, truncated = _to_torch(batch, device)
+        return TorchBatch(
+            obs.unsqueeze(0), next_obs.unsqueeze(0), obs, next_obs,
+            actions.unsqueeze(0), rewards.unsqueeze(0), terminated.unsqueeze(0), truncated.unsqueeze(0),
+        )
+
+    def critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``[B, obs], [1, B, act] -> [1, B, obs + act]``."""
+        return torch.cat((critic_obs, actions[0]), dim=-1).unsqueeze(0)
+
+    def actor_critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Critic input for the actor loss; with sharing it is the plain critic input."""
+        return self.critic_input(critic_obs, actions)
+
+    def policy_obs(self, obs):
+        """Env observations ``[B, N, obs]`` -> actor input ``[1, B * N, obs]`` (numpy or torch)."""
+        return obs.reshape(1, -1, self.obs_dim)
+
+    def env_actions(self, actions, obs_shape: tuple[int, ...]):
+        """Actor output ``[1, B * N, act]`` -> env actions ``[B, N, act]`` (``obs_shape`` = ``[B, N, obs]``)."""
+        return actions.reshape(obs_shape[0], obs_shape[1], self.action_dim)
+
+
+class CentralisedLayout:
+    """MADDPG: K = N actors on own observations, N critics on the joint observation and action."""
+
+    def __init__(self, num_agents: int, obs_dim: int, action_dim: int):
+        self.num_agents, self.obs_dim, self.action_dim = num_agents, obs_dim, action_dim
+        self.num_policies = num_agents
+        self.critic_in_dim = num_agents * (obs_dim + action_dim)
+        # own[i, j] = 1 where tracker j's action in critic i's input carries gradient (j == i)
+        self._own = torch.eye(num_agents).view(num_agents, 1, num_agents, 1)
+
+    def make_buffer(self, capacity: int, seed) -> ReplayBuffer:
+        n = self.num_agents
+        return ReplayBuffer(capacity, (n, self.obs_dim), (n, self.action_dim), (n,), seed=seed)
+
+    def rows_per_step(self, num_envs: int) -> int:
+        return num_envs
+
+    def store(self, buffer: ReplayBuffer, obs, actions, rewards, next_obs, terminated, truncated) -> None:
+        buffer.add(obs, actions, rewards, next_obs, terminated, truncated)
+
+    def to_torch(self, batch: ReplayBatch, device: torch.device) -> TorchBatch:
+        obs, actions, rewards, next_obs, terminated, truncated = _to_torch(batch, device)
+        size = obs.shape[0]
+        return TorchBatch(
+            obs.transpose(0, 1), next_obs.transpose(0, 1), obs.reshape(size, -1), next_obs.reshape(size, -1),
+            actions.transpose(0, 1), rewards.T, terminated.T, truncated.T,
+        )
+
+    def critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``[B, N*obs], [N, B, act] -> [1, B, N*obs + N*act]``: one input shared by all N critics."""
+        joint_actions = actions.transpose(0, 1).reshape(critic_obs.shape[0], -1)
+        return torch.cat((critic_obs, joint_actions), dim=-1).unsqueeze(0)
+
+    def actor_critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``[N, B, N*obs + N*act]``: critic i sees every tracker's fresh action, only its own with gradient."""
+        n, size = self.num_agents, critic_obs.shape[0]
+        own = self._own.to(actions.device)
+        fresh = actions.transpose(0, 1).unsqueeze(0)  # [1, B, N, act]
+        mixed = own * fresh + (1.0 - own) * fresh.detach()  # [N, B, N, act]
+        return torch.cat((critic_obs.expand(n, -1, -1), mixed.reshape(n, size, -1)), dim=-1)
+
+    def policy_obs(self, obs):
+        """``[B, N, obs] -> [N, B, obs]``: tracker i's rows go to actor i."""
+        return obs.swapaxes(0, 1)
+
+    def env_actions(self, actions, obs_shape: tuple[int, ...]):
+        """``[N, B, act] -> [B, N, act]``."""
+        return actions.swapaxes(0, 1)
+
+
+def _to_torch(batch: ReplayBatch, device: torch.device) -> list[torch.Tensor]:
+    """The batch's fields as tensors (views of the sampled rows on CPU)."""
+    tensors = [torch.from_numpy(x) for x in batch]
+    return tensors if device.type == "cpu" else [t.to(device) for t in tensors]
+
+
+def make_layout(mode: str, num_agents: int, obs_dim: int, action_dim: int):
+    if mode == "shared":
+        return SharedLayout(num_agents, obs_dim, action_dim)
+    if mode == "centralised":
+        return CentralisedLayout(num_agents, obs_dim, action_dim)
+    raise ValueError(f"unknown multi_agent mode {mode!r}; allowed: {', '.join(MULTI_AGENT_MODES)}")

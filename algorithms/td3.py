@@ -1,0 +1,76 @@
+"""TD3 (Fujimoto et al. 2018, "Addressing function approximation error in actor-critic methods").
+
+DDPG with its three fixes, done as the paper does them:
+
+1. twin critics Q1, Q2 (one ensemble, one optimiser) and the clipped double-Q target
+       y = r + gamma (1 - terminated) min(Q1_target, Q2_target)(o', a');
+2. target policy smoothing: a' = clip(mu_target(o') + clip(N(0, 0.2), -0.5, 0.5), -1, 1);
+3. delayed updates: the actor (on Q1) and both targets update every 2nd gradient step
+   (paper Table I: policy update delay 2).
+
+The public code differs (reference section 4.3): no target smoothing, and the delay counts rounds
+of 20 updates (the actor trains in every other round; targets move once per round). That variant
+is ``TD3Config.public_code()``: ``target_policy_noise=0`` and ``delay_unit="update_round"``.
+Exploration is Gaussian by default (Fujimoto et al.) with the paper's 0.5 scale decaying by 0.9999
+per episode.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from algorithms.base import check_float
+from algorithms.ddpg import DDPG, PUBLIC_CODE_COMMON, DDPGConfig
+
+
+@dataclass(frozen=True)
+class TD3Config(DDPGConfig):
+    """TD3 hyperparameters: DDPG's plus target smoothing; policy delay 2 (Table I)."""
+
+    noise_type: str = "gaussian"
+    policy_delay: int = 2
+    target_policy_noise: float = 0.2  # SD of the smoothing noise on target actions; 0 disables it
+    target_noise_clip: float = 0.5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_float(self, "target_policy_noise", 0.0, math.inf)
+        check_float(self, "target_noise_clip", 0.0, math.inf)
+
+    @classmethod
+    def public_code(cls, **overrides: Any):
+        """The authors' TD3 (reference section 4.3): no target smoothing, delay in rounds of updates,
+        OU sigma 0.02, noise decay per 8 episodes, action L2 1e-3, gradient clipping 0.5."""
+        values = {
+            **PUBLIC_CODE_COMMON,
+            "target_policy_noise": 0.0,
+            "noise_type": "ou",
+            "ou_sigma": 0.02,
+            "noise_decay_every_episodes": 8,
+            "actor_action_l2": 1e-3,
+        }
+        return cls(**{**values, **overrides})
+
+
+class TD3(DDPG):
+    """Twin delayed DDPG; everything but the target actions and the number of heads is DDPG's."""
+
+    name = "td3"
+    config_class = TD3Config
+    num_q = 2
+
+    def target_policy_noise(self, shape: torch.Size) -> torch.Tensor:
+        """clip(N(0, target_policy_noise^2), -target_noise_clip, target_noise_clip)."""
+        cfg = self.config
+        noise = torch.randn(shape, generator=self.torch_generator, device=self.device) * cfg.target_policy_noise
+        return noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+
+    def _target_actions(self, next_obs: torch.Tensor) -> torch.Tensor:
+        actions = self.actor_target(next_obs)
+        if self.config.target_policy_noise > 0:
+            actions = (actions + self.target_policy_noise(actions.shape)).clamp(-1.0, 1.0)
+        return actions

@@ -1,0 +1,171 @@
+"""Throughput tables: the environment (``rostrack bench``) and, if present, the learners.
+
+Environment: PettingZoo ``parallel_env`` steps per second (one env, dict actions, reset when an
+episode ends) and the vector env's env-steps per second (``B`` envs stepped per call, so one call
+counts ``B`` env-steps) for B in {1, 64, 1024, 4096}, with 1 tracker / 1 target and 3 / 3, with
+auto-reset on and off. Actions are uniform random in [-1, 1], drawn before the timed loop. Each
+cell is warmed up (numba compilation, first resets) and then timed for at least ``min_time_s``.
+
+Learners: ``scripts/bench_learner.py`` (written separately) is imported if it exists and asked
+for its table (``learner_table(quick=...)`` if it has one, else its ``bench_updates(args)``
+formatted here); otherwise the table says it is unavailable.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+BATCH_SIZES = (1, 64, 1024, 4096)
+POPULATIONS = ((1, 1), (3, 3))
+REPO_ROOT = Path(__file__).resolve().parent.parent
+LEARNER_SCRIPT = REPO_ROOT / "scripts" / "bench_learner.py"
+
+
+def _timed(step_once, min_time_s: float, min_iters: int = 3) -> tuple[int, float]:
+    iters = 0
+    start = time.perf_counter()
+    while True:
+        step_once()
+        iters += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= min_time_s and iters >= min_iters:
+            return iters, elapsed
+
+
+def parallel_env_rate(min_time_s: float = 1.0, num_trackers: int = 1, num_targets: int = 1) -> float:
+    from rostrack_mpe import tracking_v0
+
+    env = tracking_v0.parallel_env(num_trackers=num_trackers, num_targets=num_targets)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, size=(4096, num_trackers, 1)).astype(np.float32)
+    counter = [0]
+
+    def once() -> None:
+        if not env.agents:
+            env.reset()
+        a = acts[counter[0] % len(acts)]
+        env.step({agent: a[i] for i, agent in enumerate(env.agents)})
+        counter[0] += 1
+
+    for _ in range(300):
+        once()
+    iters, elapsed = _timed(once, min_time_s)
+    env.close()
+    return iters / elapsed
+
+
+def vector_env_rate(num_envs: int, num_trackers: int, num_targets: int, autoreset: bool, min_time_s: float = 1.0) -> float:
+    from rostrack_mpe import tracking_v0
+
+    venv = tracking_v0.vector_env(num_envs=num_envs, num_trackers=num_trackers, num_targets=num_targets, autoreset=autoreset)
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    acts = rng.uniform(-1, 1, size=(8, num_envs, num_trackers, 1)).astype(np.float32)
+    counter = [0]
+
+    def once() -> None:
+        venv.step(acts[counter[0] % 8])
+        counter[0] += 1
+
+    for _ in range(5 if num_envs >= 1024 else 50):
+        once()
+    iters, elapsed = _timed(once, min_time_s)
+    return num_envs * iters / elapsed
+
+
+def env_table(min_time_s: float = 1.0, batch_sizes: Sequence[int] = BATCH_SIZES, populations=POPULATIONS) -> tuple[str, list[dict[str, Any]]]:
+    rows: list[dict[str, Any]] = []
+    rate = parallel_env_rate(min_time_s)
+    rows.append({"face": "parallel_env", "N/M": "1/1", "B": 1, "autoreset": "on done", "env_steps_per_s": rate})
+    for n, m in populations:
+        for b in batch_sizes:
+            for auto in (True, False):
+                r = vector_env_rate(b, n, m, auto, min_time_s)
+                rows.append({"face": "vector_env", "N/M": f"{n}/{m}", "B": b, "autoreset": "on" if auto else "off", "env_steps_per_s": r})
+    lines = [
+        "| face | trackers/targets | B | auto-reset | env-steps/s |",
+        "|---|---|---:|---|---:|",
+    ]
+    for row in rows:
+        lines.append(f"| {row['face']} | {row['N/M']} | {row['B']} | {row['autoreset']} | {row['env_steps_per_s']:,.0f} |")
+    return "\n".join(lines) + "\n", rows
+
+
+def learner_table(quick: bool = False) -> tuple[str, Any]:
+    """The learners' update-throughput table from ``scripts/bench_learner.py``, if it exists.
+
+    The script may expose ``learner_table(quick=...) -> str`` (preferred), or
+    ``bench_table(quick=...) -> str``; anything else is reported as unavailable.
+    """
+    if not LEARNER_SCRIPT.is_file():
+        return f"(learner benchmark unavailable: {LEARNER_SCRIPT.relative_to(REPO_ROOT)} does not exist)\n", None
+    spec = importlib.util.spec_from_file_location("rostrack_bench_learner", LEARNER_SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # an optional script written elsewhere: report, do not crash
+        return f"(learner benchmark unavailable: importing {LEARNER_SCRIPT.name} failed: {type(exc).__name__}: {exc})\n", None
+    for name in ("learner_table", "bench_table"):
+        func = getattr(module, name, None)
+        if callable(func):
+            result = func(quick=quick)
+            text = result[0] if isinstance(result, tuple) else result
+            return (str(text).rstrip() + "\n"), result
+    func = getattr(module, "bench_updates", None)
+    if callable(func):
+        import argparse
+
+        batches = [32] if quick else [32, 256, 2048]
+        args = argparse.Namespace(
+            batches=batches, threads=1, repeats=1 if quick else 5, seconds_per_run=0.05 if quick else 0.5,
+            obs_dim=7, skip_sb3=quick, skip_loop=True, env="tracking", loop_episodes=2400,
+        )
+        import torch
+
+        torch.set_num_threads(1)
+        rows = func(args)
+        names = list(dict.fromkeys(r["learner"] for r in rows))
+        cell = {(r["learner"], r["batch"]): r for r in rows}
+        lines = [
+            f"Gradient updates per second, 1 torch thread (`scripts/bench_learner.py`; full table: "
+            f"`python scripts/bench_learner.py`{', here --quick' if quick else ''}):",
+            "",
+            "| learner | " + " | ".join(f"batch {b}" for b in batches) + " |",
+            "|---|" + "---:|" * len(batches),
+        ]
+        for name in names:
+            lines.append(f"| {name} | " + " | ".join(f"{cell[name, b]['updates_per_s']:,.0f}" for b in batches) + " |")
+        return "\n".join(lines) + "\n", rows
+    return f"(learner benchmark unavailable: {LEARNER_SCRIPT.name} has neither learner_table(quick=...) nor bench_updates(args))\n", None
+
+
+def machine_line() -> str:
+    try:
+        import numba
+
+        numba_v = numba.__version__
+    except ImportError:
+        numba_v = "absent"
+    return (
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"numpy {np.__version__}, numba {numba_v}"
+    )
+
+
+def run_bench(quick: bool = False, learners: bool = True) -> str:
+    min_time = 0.05 if quick else 1.0
+    sizes = (1, 64) if quick else BATCH_SIZES
+    text = ["## Environment throughput", "", f"Machine: {machine_line()}. Command: `rostrack bench{' --quick' if quick else ''}`.", ""]
+    table, _ = env_table(min_time, sizes)
+    text.append(table)
+    if learners:
+        text += ["## Learner throughput", "", learner_table(quick)[0]]
+    return "\n".join(text)

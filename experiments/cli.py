@@ -1,0 +1,506 @@
+"""``rostrack``: train, evaluate, compare, render, sweep, bench, plot and reproduce.
+
+Every subcommand has ``--help``. Heavy modules (torch, the env, matplotlib) are imported inside
+the subcommand functions, so ``rostrack --help`` is fast. A user mistake (a missing file, a bad
+config key, an existing run folder...) prints one line ``rostrack: error: ...`` on stderr and
+exits with status 2; set ``ROSTRACK_DEBUG=1`` to get the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from experiments.errors import UserError
+
+PROG = "rostrack"
+BASELINE_HELP = "predefined, reference-orbit, straight"
+POLICY_HELP = (
+    "a run folder (runs/<name>), a checkpoint file inside one, a shipped policy name "
+    f"(experiments/checkpoints/<name>), or a baseline ({BASELINE_HELP})"
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``rostrack train: error: ... (see --help)``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
+def _info(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------- parsing helpers
+def parse_seeds(text: str) -> list[int]:
+    """``"1..5"`` -> [1, 2, 3, 4, 5]; ``"1,3,7"``; ``"4"``; mixes like ``"1..3,10"``."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if ".." in part:
+                lo, hi = (int(x) for x in part.split("..", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            elif part:
+                seeds.append(int(part))
+    except ValueError:
+        raise UserError(f"--seeds {text!r}: expected a range like 1..5, a list like 1,3,7, or one integer") from None
+    if not seeds or any(s < 0 for s in seeds):
+        raise UserError(f"--seeds {text!r}: expected at least one seed >= 0")
+    return seeds
+
+
+def _eval_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--episodes", type=int, default=None, help="evaluation episodes (default: [eval] episodes, 100)")
+    p.add_argument("--steps", type=int, default=None, help="steps per episode (default: [eval] steps, 200)")
+    p.add_argument("--seed", type=int, default=None, help="first evaluation seed; episode i uses seed + i (default: [eval] seed)")
+    p.add_argument("--config", default=None, help="run config whose [env]/[eval] to evaluate on (default: the policy's training config, else test2b)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value (TOML syntax), repeatable")
+    p.add_argument("--bootstrap-reps", type=int, default=None, help="bootstrap replicates for the CIs (default: [eval] bootstrap_reps)")
+
+
+def _positive(name: str, value: int | None) -> None:
+    if value is not None and value < 1:
+        raise UserError(f"{name} must be >= 1, got {value}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Range-only underwater target tracking: train, evaluate and compare path planners (Masmitja et al.).")
+    parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("train", help="train one run; writes runs/<name>/", description="Train one run from a TOML config. Writes runs/<name>/: config.toml (resolved), metrics.csv, TensorBoard events (tb/), checkpoints/, eval/ (final evaluation), provenance.json.")
+    p.add_argument("config", help="a TOML file, or a shipped config name (see `rostrack configs`)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value (TOML syntax), e.g. run.episodes=50; repeatable")
+    p.add_argument("--out-dir", default=None, help="parent folder of the run folder (default: [run] out_dir, 'runs')")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="continue the run in an existing run folder from its last checkpoint")
+    g.add_argument("--overwrite", action="store_true", help="delete an existing run folder first")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="the paper's protocol on one policy (100 episodes x 200 steps)", description="Evaluate a policy with the paper's protocol (section V-D): per-step errors on paired episodes, IQM over steps 1-75, 3-75, 126-200, change and probability of improvement against the predefined path.")
+    p.add_argument("policy", help=POLICY_HELP)
+    _eval_args(p)
+    p.add_argument("--save-errors", default=None, metavar="PATH.npy", help="write the [episodes, steps] errors in metres (column t-1 = step t)")
+    p.add_argument("--reference", default=None, help="reference policy for the relative change and PoI (default: [eval] baseline, predefined); 'none' for no reference")
+    p.add_argument("--out", default=None, help="also write summary.json, report.md and figures into this folder")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON instead of tables")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("compare", help="policies and baselines side by side on the same seeds; writes a markdown report", description="Evaluate several policies on identical episodes and write report.md (tables and figures), summary.json and errors_<name>.npy.")
+    p.add_argument("policies", nargs="+", help=POLICY_HELP)
+    _eval_args(p)
+    p.add_argument("--reference", default=None, help="reference policy (default: predefined, added if missing); 'none' for none")
+    p.add_argument("--out", default=None, help="report folder (default: runs/compare/<names>)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing report folder")
+    p.add_argument("--title", default="Comparison", help="report title")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("render", help="write an episode as GIF/MP4 (headless)", description="Render one episode of a policy from the env's rgb_array frames.")
+    p.add_argument("policy", help=POLICY_HELP)
+    p.add_argument("--out", required=True, help="output file, .gif (or .mp4 with imageio-ffmpeg)")
+    p.add_argument("--seed", type=int, default=0, help="env seed of the episode")
+    p.add_argument("--steps", type=int, default=200, help="steps (the video stops earlier at a termination)")
+    p.add_argument("--fps", type=float, default=10.0)
+    p.add_argument("--size", type=int, default=None, help="frame size in pixels (env render_size_px)")
+    p.add_argument("--config", default=None, help="env config (default: the policy's training config, else test2b)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("sweep", help="many training runs: seeds x grid, in a process pool (or Ray)", description="Train one run per (seed, grid point); each run is `rostrack train` with --set overrides. Writes <out-dir>/<name>-sweep/sweep.md with the final evaluations.")
+    p.add_argument("config")
+    p.add_argument("--seeds", default="1", help="seeds: 1..5, 1,3,7 or 4 (default 1)")
+    p.add_argument("--grid", action="append", default=[], metavar="SECTION.KEY=V1,V2", help="a grid axis, repeatable (the grid is their product)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU count)")
+    p.add_argument("--backend", choices=("process", "ray"), default="process", help="process pool (default) or Ray (optional extra: pip install 'rostrack[ray]')")
+    p.add_argument("--out-dir", default=None, help="parent folder of the run folders (default: [run] out_dir)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing run folders")
+    p.add_argument("--dry-run", action="store_true", help="print the runs and exit")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("bench", help="environment and learner throughput tables", description="Measure env-steps/s of the PettingZoo and vector envs (and learner updates/s if scripts/bench_learner.py exists).")
+    p.add_argument("--quick", action="store_true", help="short timings, small batches (for a smoke test)")
+    p.add_argument("--no-learners", action="store_true", help="skip the learner table")
+    p.add_argument("--out", default=None, help="also write the tables to this markdown file")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("reproduce", help="the main job: evaluate the shipped policies and baselines, write runs/reproduce/report.md", description="Evaluate the shipped trained policies and the baselines with the paper's protocol; write report.md with the tables and the figures (Figs. 2-7). --retrain trains them again first.")
+    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes (default 100, the paper's)")
+    p.add_argument("--out", default="runs/reproduce", help="report folder (default runs/reproduce)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing report folder")
+    p.add_argument("--retrain", action="store_true", help="train the shipped policies again from scratch (their recorded command, seed and episodes) and evaluate those")
+    p.add_argument("--bootstrap-reps", type=int, default=2000)
+    p.add_argument("--study-episodes", type=int, default=None, help="episodes per cell of the loop-radius study (default: min(episodes, 50))")
+    p.add_argument("--workers", type=int, default=None, help="parallel training runs with --retrain (default: CPU count)")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("plot", help="draw one of the paper's figures", description="Draw one figure (PNG and SVG).")
+    psub = p.add_subparsers(dest="figure", metavar="FIGURE", parser_class=_Parser)
+    psub.required = True
+    q = psub.add_parser("training", help="training curves: rolling reward mean/SD and estimate error (Figs. 2, 3)")
+    q.add_argument("runs", nargs="+", help="run folders (with metrics.csv)")
+    q.add_argument("--group", action="append", default=[], metavar="TITLE=RUN1,RUN2", help="one panel column per group (default: all runs in one)")
+    q.add_argument("--reward-window", type=int, default=None)
+    q.add_argument("--error-window", type=int, default=None)
+    q.add_argument("--out", required=True, help="output stem (writes STEM.png and STEM.svg)")
+    q.set_defaults(func=cmd_plot_training)
+    q = psub.add_parser("trajectories", help="one episode per policy with the estimates (Fig. 4)")
+    q.add_argument("policies", nargs="+", help=POLICY_HELP)
+    q.add_argument("--seed", type=int, default=1_000_000)
+    q.add_argument("--steps", type=int, default=200)
+    q.add_argument("--config", default=None)
+    q.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    q.add_argument("--own-env", action="store_true", help="run each policy on its own training env (as Fig. 6)")
+    q.add_argument("--out", required=True, help="output stem")
+    q.set_defaults(func=cmd_plot_trajectories)
+    q = psub.add_parser("loop-radius", help="LS error against the loop radius, 30 vs 300 points, 200 m depth (Fig. 5)")
+    q.add_argument("--depth", type=float, default=200.0, help="target depth in metres")
+    q.add_argument("--episodes", type=int, default=100)
+    q.add_argument("--radii", default=None, help="comma-separated radii in metres (default 110..1000)")
+    q.add_argument("--windows", default="30,300", help="LS windows (points), comma-separated")
+    q.add_argument("--out", required=True, help="output stem")
+    q.set_defaults(func=cmd_plot_loop_radius)
+    q = psub.add_parser("depth", help="trajectories of agents trained at different depths, each on its own env (Fig. 6)")
+    q.add_argument("policies", nargs="+", help="e.g. saca-test2b-15m saca-depth200")
+    q.add_argument("--seed", type=int, default=1_000_000)
+    q.add_argument("--steps", type=int, default=200)
+    q.add_argument("--out", required=True, help="output stem")
+    q.set_defaults(func=cmd_plot_depth)
+    q = psub.add_parser("errors", help="error per step, IQM and spread, from saved errors (Fig. 7)")
+    q.add_argument("inputs", nargs="+", help="errors_*.npy files (from --save-errors or compare) or folders holding them")
+    q.add_argument("--linear", action="store_true", help="linear y axis")
+    q.add_argument("--out", required=True, help="output stem")
+    q.set_defaults(func=cmd_plot_errors)
+
+    p = sub.add_parser("ship", help="copy a finished run into experiments/checkpoints/<name> (a shipped policy)", description="Copy config.toml, provenance.json, metrics.jsonl, checkpoints/final.pt and eval/ of a finished run into experiments/checkpoints/NAME, with TRAINED.md (command, seed, episodes, wall time).")
+    p.add_argument("run", help="a finished run folder")
+    p.add_argument("--name", required=True, help="shipped policy name, e.g. saca-test2b-15m")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_ship)
+
+    p = sub.add_parser("configs", help="list the shipped configs and policies")
+    p.set_defaults(func=cmd_configs)
+    return parser
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("rostrack")
+    except Exception:  # not installed
+        return "0+unknown"
+
+
+# --------------------------------------------------------------------------- subcommands
+def cmd_train(args: argparse.Namespace) -> int:
+    from experiments import training
+    from experiments.config import load_config
+
+    cfg = load_config(args.config, args.sets)
+    if args.out_dir:
+        cfg = cfg.replace_sections(run={"out_dir": args.out_dir})
+    argv = [PROG, "train", str(args.config)] + [f"--set {s}" for s in args.sets]
+    result = training.train_run(cfg, resume=args.resume, overwrite=args.overwrite, progress=None if args.quiet else _info, command=" ".join(argv))
+    print(result["run_dir"])
+    return 0
+
+
+def _reference(text: str | None) -> str | bool | None:
+    """--reference: None -> the config's [eval] baseline; 'none' -> False (no reference)."""
+    if text is not None and text.lower() == "none":
+        return False
+    return text
+
+
+def _eval_common(args: argparse.Namespace) -> None:
+    for name in ("episodes", "steps", "bootstrap_reps"):
+        _positive("--" + name.replace("_", "-"), getattr(args, name, None))
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from experiments import compare, reporting
+    from experiments.paths import ensure_parent_writable, prepare_output_dir
+
+    _eval_common(args)
+    save = ensure_parent_writable(args.save_errors, "--save-errors file") if args.save_errors else None
+    if save is not None and save.suffix != ".npy":
+        raise UserError(f"--save-errors {save}: expected a .npy path")
+    out = prepare_output_dir(args.out, overwrite=args.overwrite) if args.out else None
+    summary = compare.compare(
+        [args.policy], out, config_path=args.config, overrides=args.sets, episodes=args.episodes,
+        steps=args.steps, seed=args.seed, reference=_reference(args.reference),
+        reps=args.bootstrap_reps, record=1 if out else 0, title=f"Evaluation of {args.policy}", progress=_info,
+    )
+    results = summary.pop("_results")
+    target = results[0]
+    if save is not None:
+        np.save(save, target.errors)
+        _info(f"wrote {save} ({target.errors.shape[0]} episodes x {target.errors.shape[1]} steps, metres)")
+    if args.json:
+        import json
+
+        print(json.dumps(reporting.to_jsonable(summary), indent=2))
+    else:
+        print(reporting.summary_tables(summary))
+    if out is not None:
+        _info(f"wrote {out / 'report.md'}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from experiments import compare, reporting
+    from experiments.paths import prepare_output_dir
+
+    _eval_common(args)
+    if args.out is None:
+        safe = "-vs-".join(Path(p).name for p in args.policies)[:120]
+        args.out = str(Path("runs") / "compare" / safe)
+    out = prepare_output_dir(args.out, overwrite=args.overwrite, what="report folder")
+    summary = compare.compare(
+        args.policies, out, config_path=args.config, overrides=args.sets, episodes=args.episodes,
+        steps=args.steps, seed=args.seed, reference=_reference(args.reference),
+        reps=args.bootstrap_reps, record=1, title=args.title, progress=_info,
+    )
+    summary.pop("_results")
+    print(reporting.summary_tables(summary))
+    _info(f"wrote {out / 'report.md'}")
+    return 0
+
+
+def _env_for(spec: Any, config_path: str | None, sets: Sequence[str]) -> Any:
+    from experiments.compare import eval_run_config
+
+    return eval_run_config([spec], config_path, sets)
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from experiments import render
+    from experiments.policies import resolve_policy
+
+    _positive("--steps", args.steps)
+    if not args.fps > 0:
+        raise UserError(f"--fps must be > 0, got {args.fps}")
+    out = render.check_output(args.out)
+    spec = resolve_policy(args.policy)
+    cfg = _env_for(spec, args.config, args.sets)
+    env = cfg.env if args.size is None else cfg.env.replace(render_size_px=args.size)
+    frames, info = render.episode_frames(spec.make(env), env, seed=args.seed, steps=args.steps)
+    render.write_video(frames, out, fps=args.fps)
+    _info(f"{spec.name}: {info['steps']} steps ({info['ended']}), final error {info['final_error_m']:.2f} m")
+    print(out)
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from experiments import sweep
+
+    seeds = parse_seeds(args.seeds)
+    if args.workers is not None:
+        _positive("--workers", args.workers)
+    result = sweep.run_sweep(
+        args.config, seeds=seeds, grid=args.grid, overrides=args.sets, workers=args.workers,
+        backend=args.backend, out_dir=args.out_dir, overwrite=args.overwrite, dry_run=args.dry_run, progress=_info,
+    )
+    if result.get("report"):
+        print(result["report"])
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from experiments import bench
+
+    out = None
+    if args.out:
+        from experiments.paths import ensure_parent_writable
+
+        out = ensure_parent_writable(args.out, "--out file")
+    text = bench.run_bench(quick=args.quick, learners=not args.no_learners)
+    print(text)
+    if out is not None:
+        out.write_text(text, encoding="utf-8")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from experiments import reproduce
+
+    _positive("--episodes", args.episodes)
+    _positive("--bootstrap-reps", args.bootstrap_reps)
+    report = reproduce.reproduce(
+        out=args.out, episodes=args.episodes, overwrite=args.overwrite, retrain=args.retrain,
+        reps=args.bootstrap_reps, study_episodes=args.study_episodes, workers=args.workers, progress=_info,
+    )
+    print(report)
+    return 0
+
+
+def cmd_plot_training(args: argparse.Namespace) -> int:
+    from experiments import plots, training
+
+    runs = {}
+    windows = []
+    for folder in args.runs:
+        name, data, cfg = training.read_metrics(folder)
+        runs[name] = data
+        windows.append(cfg.run if cfg is not None else None)
+    groups = None
+    if args.group:
+        groups = {}
+        for item in args.group:
+            if "=" not in item:
+                raise UserError(f"--group {item!r}: expected TITLE=RUN1,RUN2")
+            title, names = item.split("=", 1)
+            members = [Path(n).name for n in names.split(",") if n]
+            unknown = [n for n in members if n not in runs]
+            if unknown:
+                raise UserError(f"--group {item!r}: unknown runs {unknown}; allowed: {', '.join(runs)}")
+            groups[title] = members
+    reward_window = args.reward_window or next((w.reward_window for w in windows if w), 1000)
+    error_window = args.error_window or next((w.error_window for w in windows if w), 100)
+    files = plots.training_curves(runs, _stem(args.out), reward_window, error_window, groups)
+    print("\n".join(files))
+    return 0
+
+
+def _stem(out: str) -> Path:
+    from experiments.paths import ensure_parent_writable
+
+    path = ensure_parent_writable(out, "figure")
+    return path.with_suffix("") if path.suffix in (".png", ".svg") else path
+
+
+def cmd_plot_trajectories(args: argparse.Namespace) -> int:
+    from experiments import plots
+    from experiments.compare import eval_run_config
+    from experiments.evaluation import evaluate_policy
+    from experiments.policies import resolve_policy
+
+    _positive("--steps", args.steps)
+    stem = _stem(args.out)
+    specs = [resolve_policy(p) for p in args.policies]
+    common = eval_run_config(specs, args.config, args.sets)
+    panels = {}
+    for spec in specs:
+        env = (spec.env_config or common.env) if args.own_env else common.env
+        res = evaluate_policy(spec.make(env), env, episodes=1, steps=args.steps, seed=args.seed, record=1, name=spec.name)
+        title = f"{spec.name} (depth {env.depth_m:g} m)" if args.own_env else spec.name
+        panels[f"{title}: final error {res.errors[0, -1]:.2f} m"] = res.trajectories
+    print("\n".join(plots.trajectories(panels, stem)))
+    return 0
+
+
+def cmd_plot_depth(args: argparse.Namespace) -> int:
+    args.config, args.sets, args.own_env = None, [], True
+    return cmd_plot_trajectories(args)
+
+
+def cmd_plot_loop_radius(args: argparse.Namespace) -> int:
+    from experiments import plots, studies
+
+    _positive("--episodes", args.episodes)
+    stem = _stem(args.out)
+    try:
+        radii = [float(r) for r in args.radii.split(",")] if args.radii else list(studies.DEFAULT_RADII_M)
+        windows = [int(w) for w in args.windows.split(",")]
+    except ValueError:
+        raise UserError("--radii and --windows take comma-separated numbers, e.g. --radii 110,200,400 --windows 30,300") from None
+    study = studies.loop_radius_study(radii_m=radii, windows=windows, depth_m=args.depth, episodes=args.episodes)
+    print(study.table())
+    print("\n".join(plots.loop_radius(study, stem)))
+    return 0
+
+
+def cmd_plot_errors(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from experiments import plots
+
+    stem = _stem(args.out)
+    errors = {}
+    for item in args.inputs:
+        path = Path(item)
+        files = sorted(path.glob("errors_*.npy")) if path.is_dir() else [path]
+        if not files:
+            raise UserError(f"{path}: no errors_*.npy in this folder")
+        for f in files:
+            try:
+                arr = np.load(f)
+            except (OSError, ValueError) as exc:
+                raise UserError(f"{f}: cannot read as .npy: {exc}") from None
+            if arr.ndim != 2:
+                raise UserError(f"{f}: expected an [episodes, steps] array, got shape {arr.shape}")
+            name = f.stem[len("errors_"):] if f.stem.startswith("errors_") else f.stem
+            errors[name] = arr
+    print("\n".join(plots.error_per_step(errors, stem, log=not args.linear)))
+    return 0
+
+
+def cmd_ship(args: argparse.Namespace) -> int:
+    from experiments.reproduce import ship_run
+    from experiments.config import _check_name
+
+    _check_name(args.name, "--name")
+    print(ship_run(args.run, args.name, overwrite=args.overwrite))
+    return 0
+
+
+def cmd_configs(args: argparse.Namespace) -> int:
+    from experiments.config import CONFIG_DIR, shipped_configs
+    from experiments.policies import SHIPPED_DIR, shipped_policies
+
+    print(f"configs ({CONFIG_DIR}):")
+    for name in shipped_configs():
+        print(f"  {name}")
+    print(f"shipped policies ({SHIPPED_DIR}):")
+    for name in shipped_policies() or ["(none)"]:
+        print(f"  {name}")
+    print(f"baselines: {BASELINE_HELP}")
+    return 0
+
+
+# --------------------------------------------------------------------------- entry point
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    debug = os.environ.get("ROSTRACK_DEBUG", "") not in ("", "0")
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        if debug:
+            raise
+        return _fail(str(exc), exc.exit_code)
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        if debug:
+            raise
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        return _fail(f"{exc.strerror or exc}{where}", 2)
+    except ValueError as exc:
+        if debug:
+            raise
+        return _fail(str(exc), 2)
+    except KeyboardInterrupt:
+        return _fail("interrupted", 130)
+
+
+def _fail(message: str, code: int) -> int:
+    one_line = " ".join(message.split())
+    sys.stderr.write(f"{PROG}: error: {one_line}\n")
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,389 @@
+"""TOML run configs: one file per experiment, validated strictly on load.
+
+A config has four sections and one top-level key::
+
+    env_id = "rostrack/tracking-v0"   # the env version the config was written for (checked)
+
+    [run]    # what `rostrack train` does: name, seed, algorithm, episodes, logging cadence
+    [env]    # TrackingConfig fields (plus `preset = "test1" | "test2a" | "test2b"`)
+    [algo]   # learner config fields (validated by the learner, see experiments/training.py)
+    [eval]   # the evaluation protocol of section V-D (episodes, steps, seed, bootstrap)
+
+Every mistake is a ``ConfigError`` whose one-line message names the file, the key and what is
+allowed: an unknown section or key (a typo is an error, never ignored), a wrong type, a value out
+of range, an ``env_id`` of another env version. ``--set section.key=value`` overrides parse the
+value with TOML syntax (``--set run.episodes=50``, ``--set env.ls_window=300``,
+``--set run.name=foo``; a value that is not valid TOML is taken as a string).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from experiments.errors import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+ENV_ID = "rostrack/tracking-v0"  # == rostrack_mpe.ENV_ID; checked in tests (no import here: fast --help)
+SECTIONS = ("run", "env", "algo", "eval")
+TOP_LEVEL_KEYS = ("env_id",)
+ALGORITHMS = ("ddpg", "td3", "sac")
+BASELINES = ("predefined", "reference-orbit", "straight")
+DEVICES = ("cpu", "cuda", "auto")
+ENV_PRESETS = ("test1", "test2a", "test2b")
+NONE_WORDS = ("none", "null", "all")  # how TOML spells None for optional TrackingConfig fields
+
+
+# --------------------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class Spec:
+    """Type and range of one config key; ``check`` returns the value or an 'allowed' phrase."""
+
+    kind: str  # "int", "float", "str", "bool", "choice"
+    low: float = -math.inf
+    high: float = math.inf
+    choices: tuple[str, ...] = ()
+
+    def allowed(self) -> str:
+        if self.kind == "int":
+            return _interval("an integer", self.low, self.high)
+        if self.kind == "float":
+            return _interval("a number", self.low, self.high)
+        if self.kind == "bool":
+            return "true or false"
+        if self.kind == "choice":
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        return "a string"
+
+    def valid(self, value: Any) -> bool:
+        if self.kind == "int":
+            return isinstance(value, int) and not isinstance(value, bool) and self.low <= value <= self.high
+        if self.kind == "float":
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            return ok and not math.isnan(value) and self.low <= value <= self.high
+        if self.kind == "bool":
+            return isinstance(value, bool)
+        if self.kind == "choice":
+            return isinstance(value, str) and value in self.choices
+        return isinstance(value, str)
+
+
+def _interval(what: str, low: float, high: float) -> str:
+    def num(x: float) -> str:
+        return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
+    if low == -math.inf and high == math.inf:
+        return what
+    if high == math.inf:
+        return f"{what} >= {num(low)}"
+    if low == -math.inf:
+        return f"{what} <= {num(high)}"
+    return f"{what} in [{num(low)}, {num(high)}]"
+
+
+def _spec(kind: str, default: Any, **kw: Any) -> Any:
+    return field(default=default, metadata={"spec": Spec(kind, **kw)})
+
+
+@dataclass(frozen=True)
+class RunSection:
+    """[run]: one training run."""
+
+    name: str = _spec("str", "")  # run folder name under out_dir; defaults to the config file's stem
+    seed: int = _spec("int", 1, low=0, high=2**31 - 1)
+    algorithm: str = _spec("choice", "sac", choices=ALGORITHMS)
+    episodes: int = _spec("int", 1000, low=1, high=10**9)  # total training episodes (all envs)
+    num_envs: int = _spec("int", 8, low=1, high=65536)  # parallel envs (paper: 8)
+    log_every: int = _spec("int", 100, low=1, high=10**9)  # episodes between metric/TensorBoard rows
+    checkpoint_every: int = _spec("int", 0, low=0, high=10**9)  # episodes; 0 = final checkpoint only
+    eval_every: int = _spec("int", 0, low=0, high=10**9)  # episodes between periodic evaluations; 0 = none
+    eval_episodes: int = _spec("int", 20, low=1, high=100_000)  # episodes of a periodic evaluation
+    reward_window: int = _spec("int", 1000, low=1, high=10**9)  # rolling window, training curves (paper 100000)
+    error_window: int = _spec("int", 100, low=1, high=10**9)  # rolling window, error curve (paper 10000)
+    out_dir: str = _spec("str", "runs")
+    device: str = _spec("choice", "cpu", choices=DEVICES)
+    torch_threads: int = _spec("int", 1, low=0, high=1024)  # 0 = torch's default
+    description: str = _spec("str", "")
+
+
+@dataclass(frozen=True)
+class EvalSection:
+    """[eval]: the paper's protocol (section V-D)."""
+
+    episodes: int = _spec("int", 100, low=1, high=1_000_000)
+    steps: int = _spec("int", 200, low=1, high=100_000)
+    seed: int = _spec("int", 1_000_000, low=0, high=2**31 - 1)  # episode i uses seed + i
+    baseline: str = _spec("choice", "predefined", choices=BASELINES)  # reference of "relative change"
+    bootstrap_reps: int = _spec("int", 2000, low=10, high=1_000_000)
+    confidence: float = _spec("float", 0.95, low=0.5, high=0.999)
+    batch_size: int = _spec("int", 1024, low=1, high=1_000_000)  # envs stepped together
+
+
+SECTION_CLASSES = {"run": RunSection, "eval": EvalSection}
+
+
+def section_keys(cls: type) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls)]
+
+
+# --------------------------------------------------------------------------- the config
+@dataclass(frozen=True)
+class RunConfig:
+    """A validated run config; ``env`` is a ``TrackingConfig``, ``algo`` a plain mapping."""
+
+    run: RunSection
+    env: Any  # TrackingConfig
+    algo: dict[str, Any]
+    eval: EvalSection
+    env_id: str = ENV_ID
+    source: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Everything resolved, in TOML-able form (None written as "none")."""
+        env = {k: ("none" if v is None else v) for k, v in self.env.to_dict().items()}
+        return {
+            "env_id": self.env_id,
+            "run": dataclasses.asdict(self.run),
+            "env": env,
+            "algo": dict(self.algo),
+            "eval": dataclasses.asdict(self.eval),
+        }
+
+    def to_toml(self, header: str = "") -> str:
+        return dump_toml(self.to_dict(), header=header)
+
+    def with_overrides(self, overrides: Iterable[str]) -> RunConfig:
+        raw = self.to_dict()
+        for item in overrides:
+            apply_override(raw, item)
+        return from_dict(raw, source=self.source, name_default=self.run.name)
+
+    def replace_sections(self, **changes: Mapping[str, Any]) -> RunConfig:
+        """Return a copy with some keys of some sections changed (validated), e.g.
+        ``cfg.replace_sections(run={"episodes": 10}, env={"depth_m": 200.0})``."""
+        raw = self.to_dict()
+        for section, values in changes.items():
+            raw.setdefault(section, {}).update(values)
+        return from_dict(raw, source=self.source, name_default=self.run.name)
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """A file path, or the name of a shipped config (``quick``, ``test2b_saca``...)."""
+    candidate = Path(path)
+    if candidate.is_file():
+        return candidate
+    if candidate.exists():
+        raise ConfigError(f"{path}: is not a file; expected a TOML run config")
+    for name in (str(path), f"{path}.toml"):
+        shipped = CONFIG_DIR / name
+        if "/" not in str(path) and shipped.is_file():
+            return shipped
+    raise ConfigError(
+        f"config {str(path)!r} not found; pass a TOML file or one of the shipped configs: {', '.join(shipped_configs())}"
+    )
+
+
+def shipped_configs() -> list[str]:
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+
+
+def load_config(path: str | Path, overrides: Iterable[str] = ()) -> RunConfig:
+    """Read, validate and override a TOML run config; errors name the file and the key."""
+    file = resolve_config_path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{file}: cannot read: {exc}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{file}: invalid TOML: {exc}") from None
+    for item in overrides:
+        apply_override(raw, item, source=str(file))
+    return from_dict(raw, source=str(file), name_default=file.stem)
+
+
+def loads_config(text: str, source: str = "<string>", overrides: Iterable[str] = ()) -> RunConfig:
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: invalid TOML: {exc}") from None
+    for item in overrides:
+        apply_override(raw, item, source=source)
+    return from_dict(raw, source=source, name_default=Path(source).stem)
+
+
+def default_config(**sections: Mapping[str, Any]) -> RunConfig:
+    """Defaults everywhere, with optional section values: ``default_config(env={"depth_m": 200})``."""
+    return from_dict({k: dict(v) for k, v in sections.items()}, source="<defaults>", name_default="run")
+
+
+def from_dict(raw: Mapping[str, Any], source: str = "<dict>", name_default: str = "run") -> RunConfig:
+    """Validate a parsed TOML mapping into a ``RunConfig``."""
+    from rostrack_mpe.config import TrackingConfig  # deferred: keeps `rostrack --help` fast
+
+    allowed_top = list(SECTIONS) + list(TOP_LEVEL_KEYS)
+    for key, value in raw.items():
+        if key not in allowed_top:
+            raise ConfigError(f"{source}: unknown top-level key {key!r}{_suggest(key, allowed_top)}; allowed: {', '.join(allowed_top)}")
+        if key in SECTIONS and not isinstance(value, Mapping):
+            raise ConfigError(f"{source}: {key!r} must be a [{key}] table, got {type(value).__name__}")
+    env_id = raw.get("env_id", ENV_ID)
+    if env_id != ENV_ID:
+        raise ConfigError(
+            f"{source}: env_id = {env_id!r} is a config for another env version; this rostrack provides {ENV_ID!r}"
+        )
+    run = _section(RunSection, "run", raw.get("run", {}), source)
+    if not run.name:
+        run = dataclasses.replace(run, name=name_default)
+    _check_name(run.name, source)
+    evaluation = _section(EvalSection, "eval", raw.get("eval", {}), source)
+    env = _env_section(TrackingConfig, dict(raw.get("env", {})), source)
+    algo = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in raw.get("algo", {}).items()}
+    return RunConfig(run=run, env=env, algo=algo, eval=evaluation, env_id=env_id, source=source)
+
+
+def _check_name(name: str, source: str) -> None:
+    bad = set(name) & set('/\\:*?"<>| \t\n')
+    if bad or name in (".", "..") or name.startswith("."):
+        raise ConfigError(
+            f"{source}: [run] name = {name!r} is invalid; allowed: letters, digits, '-', '_', '.' (not leading), no spaces or slashes"
+        )
+
+
+def _section(cls: type, section: str, values: Mapping[str, Any], source: str) -> Any:
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key, value in values.items():
+        if key not in fields:
+            raise ConfigError(
+                f"{source}: [{section}] unknown key {key!r}{_suggest(key, fields)}; allowed: {', '.join(fields)}"
+            )
+        spec: Spec = fields[key].metadata["spec"]
+        if spec.kind == "float" and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not spec.valid(value):
+            raise ConfigError(f"{source}: [{section}] {key} = {value!r} is invalid; allowed: {spec.allowed()}")
+    converted = {
+        k: float(v) if fields[k].metadata["spec"].kind == "float" else v for k, v in values.items()
+    }
+    return cls(**converted)
+
+
+def _env_section(tracking_config: type, values: dict[str, Any], source: str) -> Any:
+    fields = {f.name: f for f in dataclasses.fields(tracking_config)}
+    preset = values.pop("preset", None)
+    allowed = ["preset", *fields]
+    for key in values:
+        if key not in fields:
+            raise ConfigError(
+                f"{source}: [env] unknown key {key!r}{_suggest(key, allowed)}; allowed: {', '.join(allowed)}"
+            )
+    for key, value in list(values.items()):
+        optional = "None" in str(fields[key].type)
+        if optional and isinstance(value, str) and value.lower() in NONE_WORDS:
+            values[key] = None
+        elif "float" in str(fields[key].type) and isinstance(value, int) and not isinstance(value, bool):
+            values[key] = float(value)
+    if preset is not None and preset not in ENV_PRESETS:
+        raise ConfigError(
+            f"{source}: [env] preset = {preset!r} is invalid; allowed: one of {', '.join(repr(p) for p in ENV_PRESETS)}"
+        )
+    try:
+        if preset is not None:
+            return tracking_config.preset(preset, **values)
+        return tracking_config(**values)
+    except (TypeError, ValueError) as exc:
+        message = str(exc).replace("TrackingConfig.", "")
+        raise ConfigError(f"{source}: [env] {message}") from None
+
+
+def _suggest(key: str, options: Iterable[str]) -> str:
+    close = difflib.get_close_matches(key, list(options), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+# --------------------------------------------------------------------------- overrides
+def parse_override(item: str, source: str = "--set") -> tuple[list[str], Any]:
+    """``"section.key=value"`` -> (["section", "key"], value parsed as TOML, else the raw string)."""
+    if "=" not in item:
+        raise ConfigError(f"{source} {item!r}: expected section.key=value (e.g. run.episodes=50)")
+    key, text = item.split("=", 1)
+    parts = [p.strip() for p in key.strip().split(".")]
+    if any(not p for p in parts) or len(parts) > 2:
+        raise ConfigError(f"{source} {item!r}: expected section.key=value with section one of {', '.join(SECTIONS)}")
+    if len(parts) == 1 and parts[0] not in TOP_LEVEL_KEYS:
+        raise ConfigError(
+            f"{source} {item!r}: a key needs its section: one of {', '.join(s + '.' + parts[0] for s in SECTIONS)}"
+        )
+    if len(parts) == 2 and parts[0] not in SECTIONS:
+        raise ConfigError(
+            f"{source} {item!r}: unknown section {parts[0]!r}{_suggest(parts[0], SECTIONS)}; allowed: {', '.join(SECTIONS)}"
+        )
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    return parts, value
+
+
+def apply_override(raw: dict[str, Any], item: str, source: str = "--set") -> None:
+    parts, value = parse_override(item, source="--set")
+    if len(parts) == 1:
+        raw[parts[0]] = value
+        return
+    section = raw.setdefault(parts[0], {})
+    if not isinstance(section, dict):
+        raise ConfigError(f"{source}: {parts[0]!r} must be a table")
+    section[parts[1]] = value
+
+
+# --------------------------------------------------------------------------- writing
+def dump_toml(data: Mapping[str, Any], header: str = "") -> str:
+    """A small TOML writer: top-level tables of scalars, arrays and inline tables (what configs hold)."""
+    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
+    tables = []
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            tables.append((key, value))
+        else:
+            lines.append(f"{_key(key)} = {_value(value)}")
+    for name, table in tables:
+        lines.append("")
+        lines.append(f"[{_key(name)}]")
+        for key, value in table.items():
+            lines.append(f"{_key(key)} = {_value(value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _key(key: str) -> str:
+    return key if key.replace("_", "").replace("-", "").isalnum() else _value(key)
+
+
+def _value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
+        return f'"{escaped}"'
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):  # an inline table, e.g. algo.batch_size = { initial = 32, ... }
+        return "{ " + ", ".join(f"{_key(k)} = {_value(v)}" for k, v in value.items()) + " }"
+    if value is None:
+        return '"none"'
+    if hasattr(value, "item"):  # numpy scalar
+        return _value(value.item())
+    raise ValueError(f"cannot write {value!r} ({type(value).__name__}) as TOML")

@@ -1,0 +1,140 @@
+"""Turn what a user types (a baseline name, a run folder, a checkpoint, a shipped policy) into a policy.
+
+A policy is anything with ``__call__(obs [B, N, obs_dim]) -> actions [B, N, 1]`` and
+``reset(mask)`` (a no-op for stateless ones). ``resolve_policy`` returns a ``PolicySpec``: a name,
+the env config the policy was trained on (None for baselines) and ``make(config)``, which builds
+the policy for the env config it will be evaluated on.
+
+Accepted specs, tried in this order:
+
+1. a baseline name: ``predefined`` (``rostrack_mpe.policies.PredefinedPath``), ``reference-orbit``
+   (``ReferenceOrbit``), ``straight`` (``StraightRun``);
+2. a path to a run folder (``runs/<name>``, holding ``config.toml`` and ``checkpoints/``), or to a
+   checkpoint file inside one (``runs/<name>/checkpoints/final.pt``);
+3. the name of a shipped policy (a folder under ``experiments/checkpoints/``, same layout as a
+   run folder), e.g. ``saca-test2b-15m``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from experiments.errors import UserError
+
+SHIPPED_DIR = Path(__file__).resolve().parent / "checkpoints"
+BASELINE_NAMES = ("predefined", "reference-orbit", "straight")
+CHECKPOINT_SUFFIXES = (".pt",)
+FINAL_CHECKPOINT = "final.pt"
+
+
+@dataclass
+class PolicySpec:
+    name: str
+    kind: str  # "baseline" or "learned"
+    make: Callable[[Any], Any]  # TrackingConfig -> policy
+    train_config: Any = None  # RunConfig of the run that produced it (learned only)
+    source: str = ""  # folder or checkpoint path
+
+    @property
+    def env_config(self) -> Any:
+        return None if self.train_config is None else self.train_config.env
+
+
+class LearnedPolicy:
+    """A trained learner as a deterministic policy: ``predict(obs, deterministic=True)``."""
+
+    def __init__(self, learner: Any, name: str, obs_dim: int):
+        self.learner = learner
+        self.name = name
+        self.obs_dim = obs_dim
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape[-1] != self.obs_dim:
+            raise UserError(
+                f"policy {self.name!r} was trained on observations of size {self.obs_dim}; this env gives {obs.shape[-1]} "
+                "(evaluate it on the env config it was trained on)"
+            )
+        actions = np.asarray(self.learner.predict(obs, deterministic=True), dtype=np.float64)
+        return actions.reshape(obs.shape[:2] + (1,))
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Stateless (feed-forward actors)."""
+
+
+def baseline(name: str, config: Any) -> Any:
+    from rostrack_mpe.policies import PredefinedPath, ReferenceOrbit, StraightRun
+
+    classes = {"predefined": PredefinedPath, "reference-orbit": ReferenceOrbit, "straight": StraightRun}
+    policy = classes[name](config)
+    policy.name = name
+    return policy
+
+
+def shipped_policies() -> list[str]:
+    if not SHIPPED_DIR.is_dir():
+        return []
+    return sorted(p.name for p in SHIPPED_DIR.iterdir() if (p / "config.toml").is_file())
+
+
+def find_checkpoint(run_dir: Path) -> Path:
+    """``checkpoints/final.pt`` of a run folder, else its newest ``checkpoints/*.pt``."""
+    folder = run_dir / "checkpoints"
+    final = folder / FINAL_CHECKPOINT
+    if final.is_file():
+        return final
+    candidates = sorted(folder.glob("checkpoint_*.pt")) if folder.is_dir() else []  # zero-padded episode counts
+    if not candidates:
+        raise UserError(f"{run_dir}: no checkpoint in {folder} (did the training finish?)")
+    return candidates[-1]
+
+
+def run_dir_of_checkpoint(checkpoint: Path) -> Path:
+    for folder in (checkpoint.parent, checkpoint.parent.parent):
+        if (folder / "config.toml").is_file():
+            return folder
+    raise UserError(
+        f"{checkpoint}: cannot find the run's config.toml next to the checkpoint or one folder up; "
+        "a checkpoint must stay inside its run folder (runs/<name>/checkpoints/)"
+    )
+
+
+def resolve_policy(spec: str) -> PolicySpec:
+    """A baseline name, a run folder, a checkpoint file or a shipped policy name -> ``PolicySpec``."""
+    if spec in BASELINE_NAMES:
+        return PolicySpec(name=spec, kind="baseline", make=lambda config, _n=spec: baseline(_n, config))
+    path = Path(spec)
+    if not path.exists() and "/" not in spec and (SHIPPED_DIR / spec).is_dir():
+        path = SHIPPED_DIR / spec
+    if not path.exists():
+        shipped = ", ".join(shipped_policies()) or "none"
+        raise UserError(
+            f"policy {spec!r} not found; allowed: a baseline ({', '.join(BASELINE_NAMES)}), a run folder, "
+            f"a checkpoint file (.pt), or a shipped policy ({shipped})"
+        )
+    if path.is_dir():
+        if not (path / "config.toml").is_file():
+            raise UserError(f"{path}: not a run folder (no config.toml)")
+        run_dir, checkpoint = path, find_checkpoint(path)
+    else:
+        if path.suffix not in CHECKPOINT_SUFFIXES:
+            raise UserError(f"{path}: not a checkpoint; allowed: a run folder or a {'/'.join(CHECKPOINT_SUFFIXES)} file")
+        run_dir, checkpoint = run_dir_of_checkpoint(path), path
+    from experiments.config import load_config
+
+    run_config = load_config(run_dir / "config.toml")
+    name = run_config.run.name or run_dir.name
+    if run_dir.parent == SHIPPED_DIR:
+        name = run_dir.name
+
+    def make(config: Any, _checkpoint: Path = checkpoint, _run: Any = run_config, _name: str = name) -> LearnedPolicy:
+        from experiments import training
+
+        learner = training.load_learner(_checkpoint, _run)
+        return LearnedPolicy(learner, _name, _run.env.obs_dim)
+
+    return PolicySpec(name=name, kind="learned", make=make, train_config=run_config, source=str(checkpoint))

@@ -1,0 +1,357 @@
+"""``rostrack reproduce``: the shipped policies and the baselines under the paper's protocol.
+
+What it runs (``runs/reproduce/`` by default; minutes on 2 CPU cores):
+
+1. **Test 2b at 15 m** (section V-D, Fig. 7): SAC(a), SAC(c), the predefined path and the public
+   code's reference orbit on the same ``episodes`` (100) episodes; IQM over steps 1-75, 3-75 and
+   126-200, change and probability of improvement against the predefined path.
+2. **200 m depth** (section V-C): the SAC(a) trained at 200 m, the 15 m SAC(a) moved to 200 m,
+   and the predefined path (whose radius follows sqrt(2) x depth).
+3. **Path shape**: loop radius and centre offset in steady state (steps 126-200) per policy and
+   depth; the depth adaptation claim is "the 200 m agent flies a larger loop" (Fig. 6).
+4. **Loop-radius study** (Fig. 5): ``studies.loop_radius_study`` at 200 m, 30 vs 300 LS points.
+5. **Figures**: training curves of the shipped runs (Figs. 2-3), trajectories (Figs. 4, 6), the
+   loop-radius study (Fig. 5), error per step (Fig. 7); PNG and SVG in ``figures/``.
+6. ``report.md`` with the tables, the paper's claims beside the measured numbers, and
+   ``summary.json`` with everything.
+
+``--retrain`` first trains every shipped policy again from its recorded config (seed, episodes)
+into ``<out>/retrain/<name>/`` (in parallel, one process per run) and evaluates those instead.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from experiments.errors import UserError
+from experiments.policies import SHIPPED_DIR
+
+
+@dataclass(frozen=True)
+class Shipped:
+    name: str  # folder under experiments/checkpoints/
+    config: str  # the shipped config it was trained with (experiments/configs/<config>.toml)
+    label: str
+
+
+SHIPPED = (
+    Shipped("saca-test2b-15m", "small_test2b_saca", "SAC(a), Test 2b, 15 m"),
+    Shipped("sacc-test2b-15m", "small_test2b_sacc", "SAC(c), Test 2b, 15 m"),
+    Shipped("saca-depth200", "small_depth200_saca", "SAC(a), Test 2b, 200 m"),
+)
+SHIP_FILES = ("config.toml", "provenance.json", "metrics.jsonl", "checkpoints/final.pt", "eval/summary.json", "eval/report.md")
+
+# The paper's numbers (section V-D, V-C) that the report checks.
+PAPER = {
+    "early_relative_change": -0.17,  # SAC(a) vs predefined, IQM at the beginning of the trial
+    "early_poi": 0.61,
+    "depth_error_threshold_m": 0.16,  # "maintained below the 0.16 m threshold" (section V-C)
+}
+
+
+# --------------------------------------------------------------------------- shipping
+def ship_run(run_dir: str | Path, name: str, overwrite: bool = False) -> Path:
+    """Copy the parts of a run folder that evaluation needs into ``experiments/checkpoints/<name>/``."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.toml").is_file() or not (run_dir / "checkpoints" / "final.pt").is_file():
+        raise UserError(f"{run_dir}: not a finished run folder (needs config.toml and checkpoints/final.pt)")
+    dest = SHIPPED_DIR / name
+    if dest.exists():
+        if not overwrite:
+            raise UserError(f"shipped policy {dest} already exists; pass --overwrite")
+        shutil.rmtree(dest)
+    for rel in SHIP_FILES:
+        src = run_dir / rel
+        if src.is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+    (dest / "TRAINED.md").write_text(_trained_md(dest, name), encoding="utf-8")
+    return dest
+
+
+def _trained_md(dest: Path, name: str) -> str:
+    import json
+
+    prov = json.loads((dest / "provenance.json").read_text()) if (dest / "provenance.json").is_file() else {}
+    lines = [
+        f"# {name}",
+        "",
+        "Trained by `rostrack train`; evaluate with `rostrack evaluate " + name + "`.",
+        "",
+        f"- command: `{prov.get('command', '?')}`",
+        f"- algorithm: {prov.get('algorithm', '?')}, seed {prov.get('seed', '?')}",
+        f"- episodes: {prov.get('episodes', '?')} ({prov.get('env_steps', '?')} env steps, {prov.get('gradient_steps', '?')} gradient steps)",
+        f"- wall time: {prov.get('wall_s', '?')} s on {prov.get('host', '?')}, torch threads {prov.get('torch_threads', '?')}",
+        f"- finished: {prov.get('finished_at', '?')}, git commit {prov.get('git_commit', '?')}",
+        f"- versions: {prov.get('versions', '?')}",
+        "",
+        "Files: `config.toml` (the resolved run config), `checkpoints/final.pt` (weights, no replay buffer),",
+        "`metrics.jsonl` (training curves), `eval/` (the final evaluation of `rostrack train`).",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- the job
+def _progress_default(message: str) -> None:
+    print(message, flush=True)
+
+
+def _retrain(out: Path, workers: int | None, progress: Callable[[str], None]) -> dict[str, str]:
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing
+    import os
+
+    from experiments.config import load_config
+    from experiments.sweep import train_job
+
+    jobs = {}
+    for s in SHIPPED:
+        shipped_cfg = SHIPPED_DIR / s.name / "config.toml"
+        config = str(shipped_cfg) if shipped_cfg.is_file() else s.config
+        load_config(config)  # validate now
+        jobs[s.name] = (config, [f"run.name={s.name}"])
+    workers = workers or max(1, min(len(jobs), os.cpu_count() or 1))
+    progress(f"retraining {len(jobs)} policies with {workers} workers into {out / 'retrain'}")
+    ctx = multiprocessing.get_context("spawn")
+    dirs = {}
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {name: pool.submit(train_job, cfg, sets, str(out / "retrain"), True) for name, (cfg, sets) in jobs.items()}
+        for name, fut in futures.items():
+            res = fut.result()
+            if not res["ok"]:
+                raise UserError(f"retraining {name} failed: {res['error']}")
+            progress(f"retrained {name} in {res['wall_s']:.0f} s")
+            dirs[name] = res["run_dir"]
+    return dirs
+
+
+def reproduce(
+    out: str | Path = "runs/reproduce",
+    episodes: int = 100,
+    overwrite: bool = False,
+    retrain: bool = False,
+    reps: int = 2000,
+    study_episodes: int | None = None,
+    workers: int | None = None,
+    progress: Callable[[str], None] | None = None,
+    seed: int = 1_000_000,
+) -> str:
+    from experiments import plots, reporting, studies, training
+    from experiments.compare import env_differences, run_protocol
+    from experiments.evaluation import orbit_stats, save_result, summarize
+    from experiments.paths import prepare_output_dir
+    from experiments.policies import resolve_policy
+
+    progress = progress or _progress_default
+    start = time.perf_counter()
+    out = prepare_output_dir(out, overwrite=overwrite, what="report folder")
+    figures = out / "figures"
+    if retrain:
+        sources = _retrain(out, workers, progress)
+    else:
+        missing = [s.name for s in SHIPPED if not (SHIPPED_DIR / s.name / "config.toml").is_file()]
+        if missing:
+            raise UserError(
+                f"shipped policies missing in {SHIPPED_DIR}: {', '.join(missing)}; run `rostrack reproduce --retrain` to train them"
+            )
+        sources = {s.name: s.name for s in SHIPPED}
+    specs = {name: resolve_policy(src) for name, src in sources.items()}
+    for name, spec in specs.items():
+        spec.name = name
+    labels = {s.name: s.label for s in SHIPPED}
+    saca15, sacc15, saca200 = (specs[s.name] for s in SHIPPED)
+    report: dict[str, Any] = {"episodes": episodes, "seed": seed, "retrain": retrain, "sources": sources}
+
+    # 1. Test 2b, 15 m
+    env15 = saca15.env_config
+    base = [resolve_policy("predefined"), resolve_policy("reference-orbit")]
+    res15 = run_protocol([saca15, sacc15, *base], env15, episodes, 200, seed, record=True, progress=progress)
+    sum15 = summarize(res15, reference="predefined", reps=reps)
+    # 2. 200 m
+    env200 = saca200.env_config
+    moved = resolve_policy(sources[SHIPPED[0].name])
+    moved.name = f"{SHIPPED[0].name}@200m"
+    res200 = run_protocol([saca200, moved, resolve_policy("predefined")], env200, episodes, 200, seed, record=True, progress=progress)
+    sum200 = summarize(res200, reference="predefined", reps=reps)
+    report["test2b_15m"] = sum15
+    report["depth_200m"] = sum200
+    report["env_differences"] = {s.name: env_differences(s, env15) for s in (saca15, sacc15)}
+    for res in res15:
+        save_result(res, out / "errors" / "test2b_15m")
+    for res in res200:
+        save_result(res, out / "errors" / "depth_200m")
+    # 3. path shape in steady state
+    shapes = {}
+    for tag, results in (("15 m", res15), ("200 m", res200)):
+        for res in results:
+            st = orbit_stats(res.trajectories, 126, 200)
+            shapes[f"{res.name} at {tag}"] = {k: v for k, v in st.items() if k != "per_episode"}
+    report["orbits"] = shapes
+    # 4. loop-radius study
+    study_eps = study_episodes or min(episodes, 50)
+    progress(f"loop-radius study: {len(studies.DEFAULT_RADII_M)} radii x 2 windows x {study_eps} episodes x 600 steps")
+    study = studies.loop_radius_study(episodes=study_eps, base_config=env200.replace(depth_m=200.0))
+    report["loop_radius"] = study.as_dict()
+    # 5. figures
+    figs: dict[str, list[str]] = {}
+    curves = {}
+    windows = (1000, 100)
+    for s in SHIPPED:
+        folder = Path(specs[s.name].source).parent.parent
+        try:
+            _, data, run_cfg = training.read_metrics(folder)
+        except UserError:
+            continue
+        curves[s.name] = data
+        if run_cfg is not None:
+            windows = (run_cfg.run.reward_window, run_cfg.run.error_window)
+    if curves:
+        groups = {"Test 2b, 15 m": [n for n in (SHIPPED[0].name, SHIPPED[1].name) if n in curves], "Test 2b, 200 m": [n for n in (SHIPPED[2].name,) if n in curves]}
+        groups = {k: v for k, v in groups.items() if v}
+        figs["training"] = plots.training_curves(curves, figures / "fig2_3_training_curves", *windows, groups=groups)
+    figs["trajectories"] = plots.trajectories(
+        {f"{r.name}: error {r.errors[0, -1]:.2f} m at step 200": r.trajectories for r in res15[:3]}, figures / "fig4_trajectories"
+    )
+    figs["loop_radius"] = plots.loop_radius(study, figures / "fig5_loop_radius")
+    by_name15 = {r.name: r for r in res15}
+    by_name200 = {r.name: r for r in res200}
+    figs["depth"] = plots.trajectories(
+        {
+            f"{SHIPPED[0].name} at 15 m": by_name15[SHIPPED[0].name].trajectories,
+            f"{SHIPPED[2].name} at 200 m": by_name200[SHIPPED[2].name].trajectories,
+            "predefined at 200 m": by_name200["predefined"].trajectories,
+        },
+        figures / "fig6_depth_trajectories",
+    )
+    figs["errors_15m"] = plots.error_per_step(
+        {r.name: r.errors for r in res15 if r.name != "reference-orbit"}, figures / "fig7_error_per_step",
+        title=f"Test 2b, 15 m depth: {episodes} paired episodes",
+    )
+    figs["errors_200m"] = plots.error_per_step({r.name: r.errors for r in res200}, figures / "fig7b_error_per_step_200m", title=f"200 m depth: {episodes} paired episodes")
+    report["figures"] = figs
+    report["claims"] = claims(sum15, sum200, shapes, study)
+    report["wall_s"] = time.perf_counter() - start
+    reporting.write_json(out / "summary.json", report)
+    text = render_report(report, out, labels, res15, res200, study)
+    (out / "report.md").write_text(text, encoding="utf-8")
+    progress(f"wrote {out / 'report.md'} in {report['wall_s']:.0f} s")
+    return text
+
+
+# --------------------------------------------------------------------------- claims
+def _win(summary: dict, policy: str, window: str, key: str) -> dict | None:
+    return summary["policies"].get(policy, {}).get("windows", {}).get(window, {}).get(key)
+
+
+def claims(sum15: dict, sum200: dict, shapes: dict, study: Any) -> list[dict[str, str]]:
+    saca, sacc, saca200 = (s.name for s in SHIPPED)
+    out = []
+
+    def fmt(d: dict | None, pct: bool = False) -> str:
+        if not d:
+            return "n/a"
+        f = (lambda v: f"{100 * v:+.1f}%") if pct else (lambda v: f"{v:.2f}")
+        return f"{f(d['value'])} [{f(d['low'])}, {f(d['high'])}]"
+
+    for window in ("steps 1-75", "steps 3-75"):
+        rel = _win(sum15, saca, window, "relative_change")
+        verdict = "n/a"
+        if rel:
+            if rel["high"] < 0:
+                verdict = f"reproduces the direction (lower); paper -17%, ours {100 * rel['value']:+.1f}%"
+                if rel["low"] <= PAPER["early_relative_change"] <= rel["high"]:
+                    verdict = "reproduces (-17% inside our CI)"
+            elif rel["low"] > 0:
+                verdict = f"does not reproduce: SAC(a) is {100 * rel['value']:+.1f}% against the paper's -17%"
+            else:
+                verdict = f"inconclusive: CI spans 0 (paper -17%)"
+        out.append({"claim": f"SAC(a) IQM error early in the episode is 17% lower than the predefined path ({window})", "paper": "-17%", "measured": fmt(rel, pct=True), "verdict": verdict})
+        poi = _win(sum15, saca, window, "probability_of_improvement")
+        verdict = "n/a"
+        if poi:
+            if poi["low"] <= PAPER["early_poi"] <= poi["high"]:
+                verdict = "reproduces (0.61 inside our CI)"
+            elif poi["low"] > 0.5:
+                verdict = f"SAC(a) better (PoI > 0.5) but {poi['value']:.2f} vs 0.61"
+            else:
+                verdict = f"does not reproduce: PoI {poi['value']:.2f} (0.61 in the paper)"
+        out.append({"claim": f"probability of improvement of SAC(a) over the predefined path is 0.61 ({window})", "paper": "0.61", "measured": fmt(poi), "verdict": verdict})
+    rel = _win(sum15, saca, "steps 126-200", "relative_change")
+    verdict = "n/a"
+    if rel:
+        verdict = (
+            f"reproduces: within 25% of the predefined path ({100 * rel['value']:+.1f}%)"
+            if abs(rel["value"]) <= 0.25
+            else f"does not reproduce: {100 * rel['value']:+.1f}% against the predefined path"
+        )
+    out.append({"claim": "steady state (steps 126-200): SAC(a) similar to the predefined path", "paper": "similar", "measured": fmt(rel, pct=True), "verdict": verdict})
+    r15 = shapes.get(f"{saca} at 15 m", {}).get("radius_m")
+    r200 = shapes.get(f"{saca200} at 200 m", {}).get("radius_m")
+    if r15 is not None and r200 is not None:
+        ratio = r200 / r15
+        if ratio > 1.2:
+            verdict = f"reproduces: the 200 m agent's loop is {ratio:.2f}x wider"
+        elif ratio > 1.05:
+            verdict = f"partly: the 200 m agent's loop is only {ratio:.2f}x wider ({100 * (ratio - 1):.0f}%)"
+        else:
+            verdict = f"does not reproduce: loop radius {r15:.0f} m at 15 m vs {r200:.0f} m at 200 m"
+        out.append({"claim": "the agent trained at 200 m flies a larger loop than the one trained at 15 m (Fig. 6)", "paper": "larger radius", "measured": f"{r15:.0f} m (15 m agent) vs {r200:.0f} m (200 m agent), steady-state loop radius", "verdict": verdict})
+    steady = _win(sum200, saca200, "steps 126-200", "iqm_m")
+    if steady:
+        ok = steady["value"] < PAPER["depth_error_threshold_m"]
+        out.append({"claim": "the 200 m SAC(a) keeps the error below 0.16 m (section V-C)", "paper": "< 0.16 m", "measured": f"IQM {fmt(steady)} m (steps 126-200)", "verdict": "reproduces" if ok else f"does not reproduce: {steady['value']:.2f} m"})
+    b30, b300 = study.best_radius_m(30), study.best_radius_m(300)
+    big30 = study.iqm_m[study.windows.index(30), -1] > 2 * study.iqm_m[study.windows.index(30)].min()
+    out.append({
+        "claim": "Fig. 5: with 30 LS points a too-large loop (> 200 m) is worse; with 300 points larger loops keep helping",
+        "paper": "optimum near 200 m (30 pts)",
+        "measured": f"best radius {b30:.0f} m with 30 points, {b300:.0f} m with 300 points",
+        "verdict": "reproduces" if (b30 <= 300 and b300 > b30 and big30) else "differs (see the table)",
+    })
+    return out
+
+
+def render_report(report: dict, out: Path, labels: dict, res15, res200, study) -> str:
+    from experiments import reporting
+
+    lines = [
+        "# Reproduction of Masmitja et al., section V (range-only target localisation with RL)",
+        "",
+        f"Made by `rostrack reproduce{' --retrain' if report['retrain'] else ''} --episodes {report['episodes']}` in {report['wall_s']:.0f} s. "
+        "Policies: " + ", ".join(f"`{k}` ({labels.get(k, k)}; {v})" for k, v in report["sources"].items()) + ".",
+        "",
+        "Protocol (section V-D, Agarwal et al. 2021): every policy runs the same episodes (identical initial "
+        "states and noise), 200 steps each, no reset at termination; the error is ||q_hat - q|| in metres; "
+        "step t is the state after the t-th action. The LS needs 4 ranges, so steps 1-2 show the tracker-target "
+        "distance for every policy: steps 3-75 is the early window without them.",
+        "",
+        "## The paper's claims beside ours",
+        "",
+        "| claim | paper | measured (95% CI) | verdict |",
+        "|---|---|---|---|",
+    ]
+    for c in report["claims"]:
+        lines.append(f"| {c['claim']} | {c['paper']} | {c['measured']} | {c['verdict']} |")
+    lines += ["", "## Test 2b, 15 m depth (Fig. 7)", "", reporting.summary_tables(report["test2b_15m"])]
+    lines.append(reporting.figure_links(report["figures"]["errors_15m"], out, "Error per step, learned policies against the predefined path (Fig. 7)"))
+    lines.append(reporting.figure_links(report["figures"]["trajectories"], out, "Episode 0 of each policy: tracker (blue dots), estimates (red squares), target (star) (Fig. 4)"))
+    lines += ["## 200 m depth (section V-C)", "", reporting.summary_tables(report["depth_200m"])]
+    lines.append(reporting.figure_links(report["figures"]["errors_200m"], out, "Error per step at 200 m depth"))
+    lines += ["## Path shape in steady state (steps 126-200)", "", "| policy | loop radius (m) | centre offset from target (m) | mean distance to target (m) |", "|---|---:|---:|---:|"]
+    for name, st in report["orbits"].items():
+        lines.append(f"| {name} | {st['radius_m']:.0f} | {st['offset_m']:.0f} | {st['distance_m']:.0f} |")
+    lines += ["", "IQM over episodes of per-episode values; the predefined path circles the current estimate at max(sqrt(2) x depth, 110 m).", ""]
+    lines.append(reporting.figure_links(report["figures"]["depth"], out, "Agents trained at 15 m and 200 m, each at its depth (Fig. 6)"))
+    lines += ["## Loop radius at 200 m depth (Fig. 5)", "", study.table(), "",
+              f"A circle flown around the true target ({study.episodes} episodes per cell, error over the last {study.measure_steps} of {study.steps} steps).", ""]
+    lines.append(reporting.figure_links(report["figures"]["loop_radius"], out, "Estimate error against loop radius, 30 and 300 LS points (Fig. 5)"))
+    if "training" in report["figures"]:
+        lines += ["## Training (Figs. 2-3)", ""]
+        lines.append(reporting.figure_links(report["figures"]["training"], out, "Rolling episode reward (mean, SD band) and estimate error of the shipped runs (Figs. 2, 3)"))
+    lines += ["Data: `summary.json` (everything above), `errors/<comparison>/errors_<policy>.npy` ([episodes, steps] metres).", ""]
+    return "\n".join(lines)

@@ -1,0 +1,195 @@
+"""``rostrack sweep``: one training run per (seed, grid point), in parallel.
+
+Each run is exactly ``rostrack train CONFIG --set ... --set run.seed=S --set run.name=NAME``; the
+runs go to ``<out_dir>/<name>-<grid>-s<seed>/`` and the sweep's table to
+``<out_dir>/<name>-sweep/sweep.md`` (and ``sweep.json``). Every config is validated before anything
+starts. Backends: ``process`` (default), a ``concurrent.futures.ProcessPoolExecutor`` with the
+spawn start method (torch and fork do not mix); ``ray`` (``pip install 'rostrack[ray]'``), one
+task per run, for when one machine is not enough (``ray.init(address="auto")`` joins a running
+cluster if ``RAY_ADDRESS`` is set, else starts a local one).
+"""
+
+from __future__ import annotations
+
+import itertools
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from experiments.config import ConfigError, load_config, parse_override
+from experiments.errors import UserError
+
+
+def parse_grid(items: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """``["algo.lr_actor=1e-3,3e-4"]`` -> [("algo.lr_actor", ["1e-3", "3e-4"])] (values kept as TOML text)."""
+    axes = []
+    for item in items:
+        if "=" not in item:
+            raise UserError(f"--grid {item!r}: expected section.key=v1,v2 (e.g. algo.lr_actor=1e-3,3e-4)")
+        key, values = item.split("=", 1)
+        parse_override(f"{key}=0", source="--grid")  # checks the key's form and section
+        vals = [v.strip() for v in values.split(",") if v.strip()]
+        if not vals:
+            raise UserError(f"--grid {item!r}: no values")
+        axes.append((key.strip(), vals))
+    return axes
+
+
+def _slug(text: str) -> str:
+    keep = "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
+    return keep.strip("._") or "x"
+
+
+def plan(config: str, seeds: Sequence[int], grid: Sequence[str], overrides: Sequence[str]) -> list[dict[str, Any]]:
+    """The runs of a sweep: name, seed, grid point and the full override list; all validated."""
+    base = load_config(config, overrides)
+    axes = parse_grid(grid)
+    points = list(itertools.product(*[[(k, v) for v in vals] for k, vals in axes])) if axes else [()]
+    runs = []
+    for point in points:
+        suffix = "-".join(f"{k.split('.')[-1]}{_slug(v)}" for k, v in point)
+        for seed in seeds:
+            name = f"{base.run.name}{'-' + suffix if suffix else ''}-s{seed}"
+            sets = list(overrides) + [f"{k}={v}" for k, v in point] + [f"run.seed={seed}", f"run.name={name}"]
+            try:
+                load_config(config, sets)
+            except ConfigError as exc:
+                raise UserError(f"sweep run {name}: {exc}") from None
+            runs.append({"name": name, "seed": seed, "grid": dict(point), "sets": sets})
+    names = [r["name"] for r in runs]
+    if len(set(names)) != len(names):
+        raise UserError("sweep runs would share a folder name; make --seeds unique")
+    return runs
+
+
+def train_job(config: str, sets: Sequence[str], out_dir: str | None, overwrite: bool) -> dict[str, Any]:
+    """One run in a worker process; returns the final evaluation summary (no exceptions escape)."""
+    start = time.perf_counter()
+    try:
+        from experiments import training
+
+        cfg = load_config(config, sets)
+        if out_dir:
+            cfg = cfg.replace_sections(run={"out_dir": out_dir})
+        command = " ".join(["rostrack", "train", str(config)] + [f"--set {s}" for s in sets])
+        result = training.train_run(cfg, overwrite=overwrite, progress=None, command=command)
+        return {"ok": True, "run_dir": result["run_dir"], "final": result.get("final_eval"), "wall_s": time.perf_counter() - start}
+    except UserError as exc:
+        return {"ok": False, "error": str(exc), "wall_s": time.perf_counter() - start}
+    except Exception as exc:  # report a crashed run in the table instead of losing the others
+        return {"ok": False, "error": f"{type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - start}
+
+
+def _run_process(runs, config, out_dir, overwrite, workers, progress) -> list[dict[str, Any]]:
+    results: list[dict[str, Any] | None] = [None] * len(runs)
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {pool.submit(train_job, config, r["sets"], out_dir, overwrite): i for i, r in enumerate(runs)}
+        for future in as_completed(futures):
+            i = futures[future]
+            results[i] = future.result()
+            if progress:
+                status = "done" if results[i]["ok"] else "FAILED: " + results[i]["error"]
+                progress(f"[{sum(r is not None for r in results)}/{len(runs)}] {runs[i]['name']}: {status} ({results[i]['wall_s']:.0f} s)")
+    return results  # type: ignore[return-value]
+
+
+def _run_ray(runs, config, out_dir, overwrite, progress) -> list[dict[str, Any]]:
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--backend ray needs Ray: pip install 'rostrack[ray]' (or use the default --backend process)") from None
+    if not ray.is_initialized():
+        ray.init(address=os.environ.get("RAY_ADDRESS") or None, ignore_reinit_error=True)
+    remote = ray.remote(num_cpus=1)(train_job)
+    refs = [remote.remote(config, r["sets"], out_dir, overwrite) for r in runs]
+    results = ray.get(refs)
+    if progress:
+        for r, res in zip(runs, results):
+            progress(f"{r['name']}: {'done' if res['ok'] else 'FAILED: ' + res['error']}")
+    return results
+
+
+def run_sweep(
+    config: str,
+    seeds: Sequence[int],
+    grid: Sequence[str] = (),
+    overrides: Sequence[str] = (),
+    workers: int | None = None,
+    backend: str = "process",
+    out_dir: str | None = None,
+    overwrite: bool = False,
+    dry_run: bool = False,
+    progress: Callable[[str], None] | None = print,
+) -> dict[str, Any]:
+    runs = plan(config, seeds, grid, overrides)
+    base = load_config(config, overrides)
+    root = Path(out_dir or base.run.out_dir)
+    if dry_run:
+        lines = [f"{len(runs)} runs:"] + [f"  {r['name']}: rostrack train {config} " + " ".join(f"--set {s}" for s in r["sets"]) for r in runs]
+        return {"runs": runs, "report": "\n".join(lines)}
+    if not overwrite:
+        existing = [r["name"] for r in runs if (root / r["name"]).exists()]
+        if existing:
+            raise UserError(f"run folders already exist under {root}: {', '.join(existing[:5])}{' ...' if len(existing) > 5 else ''}; pass --overwrite")
+    from experiments.paths import prepare_output_dir
+
+    sweep_dir = prepare_output_dir(root / f"{base.run.name}-sweep", overwrite=True, what="sweep folder")
+    workers = workers or max(1, min(len(runs), os.cpu_count() or 1))
+    start = time.perf_counter()
+    if backend == "ray":
+        results = _run_ray(runs, config, out_dir, overwrite, progress)
+    else:
+        results = _run_process(runs, config, out_dir, overwrite, workers, progress)
+    report = sweep_report(config, runs, results, time.perf_counter() - start, backend, workers)
+    (sweep_dir / "sweep.md").write_text(report, encoding="utf-8")
+    from experiments.reporting import write_json
+
+    write_json(sweep_dir / "sweep.json", {"config": str(config), "runs": [{**r, **res} for r, res in zip(runs, results)]})
+    failed = [r["name"] for r, res in zip(runs, results) if not res["ok"]]
+    if failed:
+        if progress:
+            progress(report)
+        raise UserError(f"{len(failed)} of {len(runs)} sweep runs failed: {', '.join(failed)} (see {sweep_dir / 'sweep.md'})")
+    return {"runs": runs, "results": results, "report": report, "sweep_dir": str(sweep_dir)}
+
+
+def _window_value(final: dict[str, Any] | None, window: str, key: str = "iqm_m") -> float:
+    try:
+        entry = final["windows"][window]
+        value = entry[key]
+        return float(value["value"] if isinstance(value, dict) else value)
+    except (KeyError, TypeError):
+        return float("nan")
+
+
+def sweep_report(config, runs, results, wall_s, backend, workers) -> str:
+    windows = None
+    for res in results:
+        if res.get("ok") and res.get("final"):
+            windows = list(res["final"]["windows"])
+            break
+    windows = windows or []
+    lines = [f"# Sweep of `{config}`", "", f"{len(runs)} runs, backend {backend}, {workers} workers, {wall_s:.0f} s wall.", ""]
+    head = "| run | seed | grid | status | " + " | ".join(f"IQM {w} (m)" for w in windows) + " | train wall (s) |"
+    lines += [head, "|---|---:|---|---|" + "---:|" * len(windows) + "---:|"]
+    groups: dict[str, list[list[float]]] = {}
+    for r, res in zip(runs, results):
+        grid = ", ".join(f"{k}={v}" for k, v in r["grid"].items()) or "-"
+        vals = [_window_value(res.get("final"), w) for w in windows]
+        status = "ok" if res["ok"] else "failed: " + res["error"][:80]
+        lines.append(f"| {r['name']} | {r['seed']} | {grid} | {status} | " + " | ".join(f"{v:.3f}" for v in vals) + f" | {res['wall_s']:.0f} |")
+        if res["ok"]:
+            groups.setdefault(grid, []).append(vals)
+    if windows and groups:
+        lines += ["", "Across seeds (mean +- SD of the per-run IQM):", "", "| grid | runs | " + " | ".join(windows) + " |", "|---|---:|" + "---:|" * len(windows)]
+        for grid, vals in groups.items():
+            arr = np.asarray(vals)
+            cells = [f"{np.nanmean(arr[:, j]):.3f} +- {np.nanstd(arr[:, j]):.3f}" for j in range(len(windows))]
+            lines.append(f"| {grid} | {len(vals)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,230 @@
+"""The `rostrack` command line end to end, in subprocesses, on tiny budgets."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy", "ROSTRACK_DEBUG": ""}
+TINY_TRAIN = [
+    "--set", "run.episodes=40", "--set", "run.log_every=10", "--set", "run.checkpoint_every=20",
+    "--set", "algo.random_episodes=10", "--set", "algo.buffer_size=5000", "--set", "algo.batch_size=32",
+    "--set", "algo.updates_per_round=2", "--set", "eval.episodes=4", "--set", "eval.bootstrap_reps=50",
+]
+
+
+def rostrack(*args, cwd, timeout=240):
+    return subprocess.run(
+        [sys.executable, "-m", "experiments.cli", *map(str, args)],
+        cwd=cwd, env=ENV, capture_output=True, text=True, timeout=timeout,
+    )
+
+
+def assert_ok(proc):
+    assert proc.returncode == 0, f"rc={proc.returncode}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
+
+
+def assert_user_error(proc, *fragments):
+    assert proc.returncode != 0, proc.stdout
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("rostrack") and "error:" in lines[0], lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One tiny training run shared by the end-to-end tests."""
+    cwd = tmp_path_factory.mktemp("train")
+    proc = rostrack("train", "quick", *TINY_TRAIN, "--quiet", cwd=cwd)
+    assert_ok(proc)
+    return cwd, cwd / "runs" / "quick"
+
+
+# --------------------------------------------------------------------------- help
+def test_help_is_fast_and_lazy(tmp_path):
+    start = time.perf_counter()
+    proc = rostrack("--help", cwd=tmp_path)
+    assert_ok(proc)
+    assert time.perf_counter() - start < 5
+    for command in ("train", "evaluate", "compare", "render", "sweep", "bench", "reproduce", "plot", "ship", "configs"):
+        assert command in proc.stdout
+        assert_ok(rostrack(command, "--help", cwd=tmp_path))
+    check = "import sys, experiments.cli as c; c.build_parser(); bad = [m for m in ('torch', 'matplotlib', 'rostrack_mpe') if m in sys.modules]; assert not bad, bad"
+    assert subprocess.run([sys.executable, "-c", check], env=ENV).returncode == 0
+
+
+def test_console_script_installed():
+    script = Path(sys.executable).parent / "rostrack"
+    assert script.exists()
+
+
+# --------------------------------------------------------------------------- baselines
+def test_evaluate_baseline_saves_errors(tmp_path):
+    proc = rostrack("evaluate", "reference-orbit", "--episodes", 6, "--steps", 40, "--save-errors", "out/e.npy", "--bootstrap-reps", 50, cwd=tmp_path)
+    assert_ok(proc)
+    errors = np.load(tmp_path / "out" / "e.npy")
+    assert errors.shape == (6, 40) and np.isfinite(errors).all()
+    assert "steps 3-40" in proc.stdout and "change vs predefined" in proc.stdout
+
+
+def test_evaluate_json(tmp_path):
+    proc = rostrack("evaluate", "predefined", "--episodes", 4, "--steps", 20, "--json", "--bootstrap-reps", 20, "--set", "env.depth_m=200", cwd=tmp_path)
+    assert_ok(proc)
+    data = json.loads(proc.stdout)
+    assert data["env"]["depth_m"] == 200.0
+    assert np.isfinite(data["policies"]["predefined"]["windows"]["steps 1-20"]["iqm_m"]["value"])
+
+
+def test_compare_writes_report_and_figures(tmp_path):
+    proc = rostrack("compare", "predefined", "reference-orbit", "straight", "--episodes", 6, "--steps", 80, "--bootstrap-reps", 50, "--out", "cmp", cwd=tmp_path)
+    assert_ok(proc)
+    out = tmp_path / "cmp"
+    for name in ("report.md", "summary.json", "error_per_step.png", "error_per_step.svg", "trajectories.png", "trajectories.svg", "errors_straight.npy"):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    for entry in summary["policies"].values():
+        for win in entry["windows"].values():
+            assert np.isfinite(win["iqm_m"]["value"])
+    assert "P(lower error than predefined)" in (out / "report.md").read_text()
+    # the same folder again: refused without --overwrite
+    assert_user_error(rostrack("compare", "predefined", "--episodes", 2, "--steps", 5, "--out", "cmp", cwd=tmp_path), "already exists", "--overwrite")
+    assert_ok(rostrack("compare", "predefined", "--episodes", 2, "--steps", 5, "--out", "cmp", "--overwrite", "--bootstrap-reps", 20, cwd=tmp_path))
+    # Fig. 7 from the saved errors
+    proc = rostrack("plot", "errors", "cmp", "--out", "figs/fig7", cwd=tmp_path)
+    assert_ok(proc)
+    assert (tmp_path / "figs" / "fig7.png").is_file() and (tmp_path / "figs" / "fig7.svg").is_file()
+
+
+def test_render_gif(tmp_path):
+    import imageio.v3 as iio
+
+    proc = rostrack("render", "predefined", "--out", "video/ep.gif", "--steps", 12, "--size", 128, cwd=tmp_path)
+    assert_ok(proc)
+    frames = iio.imread(tmp_path / "video" / "ep.gif")
+    assert frames.shape[0] == 13 and frames.shape[1:3] == (128, 128)
+
+
+def test_plot_loop_radius(tmp_path):
+    proc = rostrack("plot", "loop-radius", "--episodes", 2, "--radii", "150,600", "--out", "fig5", cwd=tmp_path)
+    assert_ok(proc)
+    assert (tmp_path / "fig5.png").is_file() and "30 LS points" in proc.stdout
+
+
+def test_bench_quick(tmp_path):
+    proc = rostrack("bench", "--quick", "--out", "bench.md", cwd=tmp_path)
+    assert_ok(proc)
+    assert "vector_env" in proc.stdout and "env-steps/s" in (tmp_path / "bench.md").read_text()
+
+
+# --------------------------------------------------------------------------- training end to end
+def test_train_writes_the_run_folder(trained):
+    _, run = trained
+    for rel in ("config.toml", "metrics.jsonl", "provenance.json", "checkpoints/final.pt", "eval/summary.json", "eval/report.md", "eval/errors_quick.npy"):
+        assert (run / rel).is_file(), rel
+    assert list(run.glob("events.out.tfevents.*")), "no TensorBoard events"
+    prov = json.loads((run / "provenance.json").read_text())
+    assert prov["episodes"] >= 40 and prov["seed"] == 1 and prov["wall_s"] > 0 and "rostrack train quick" in prov["command"]
+    summary = json.loads((run / "eval" / "summary.json").read_text())
+    assert np.isfinite(summary["policies"]["quick"]["windows"]["steps 1-75"]["iqm_m"]["value"])
+    assert np.isfinite(np.load(run / "eval" / "errors_quick.npy")).all()
+
+
+def test_trained_policy_evaluate_compare_render(trained):
+    cwd, run = trained
+    proc = rostrack("evaluate", run, "--episodes", 4, "--steps", 30, "--save-errors", "q.npy", "--bootstrap-reps", 20, cwd=cwd)
+    assert_ok(proc)
+    assert np.load(cwd / "q.npy").shape == (4, 30)
+    proc = rostrack("evaluate", run / "checkpoints" / "final.pt", "--episodes", 2, "--steps", 10, "--bootstrap-reps", 20, cwd=cwd)
+    assert_ok(proc)
+    proc = rostrack("compare", run, "predefined", "--episodes", 4, "--steps", 30, "--bootstrap-reps", 20, "--out", "cmp", cwd=cwd)
+    assert_ok(proc)
+    assert (cwd / "cmp" / "report.md").is_file() and (cwd / "cmp" / "errors_quick.npy").is_file()
+    proc = rostrack("render", run, "--out", "q.gif", "--steps", 8, "--size", 96, cwd=cwd)
+    assert_ok(proc)
+    assert (cwd / "q.gif").stat().st_size > 0
+    proc = rostrack("plot", "training", run, "--out", "curves", cwd=cwd)
+    assert_ok(proc)
+    assert (cwd / "curves.png").is_file()
+
+
+def test_train_refuses_existing_run_folder(trained):
+    cwd, _ = trained
+    assert_user_error(rostrack("train", "quick", *TINY_TRAIN, "--quiet", cwd=cwd), "run folder runs/quick already exists", "--overwrite", "--resume")
+
+
+def test_train_resume_of_a_finished_run(trained):
+    cwd, run = trained
+    proc = rostrack("train", "quick", *TINY_TRAIN, "--quiet", "--resume", cwd=cwd)
+    assert_ok(proc)
+    assert_user_error(rostrack("train", "quick", *TINY_TRAIN, "--set", "run.seed=9", "--quiet", "--resume", cwd=cwd), "different config")
+
+
+def test_sweep_process_pool(tmp_path):
+    proc = rostrack("sweep", "quick", "--seeds", "1..2", *TINY_TRAIN, "--set", "run.episodes=20", "--workers", 2, cwd=tmp_path, timeout=300)
+    assert_ok(proc)
+    for seed in (1, 2):
+        assert (tmp_path / "runs" / f"quick-s{seed}" / "checkpoints" / "final.pt").is_file()
+    assert (tmp_path / "runs" / "quick-sweep" / "sweep.md").is_file()
+    dry = rostrack("sweep", "quick", "--seeds", "1,2", "--grid", "algo.alpha=0.05,0.1", "--dry-run", cwd=tmp_path)
+    assert_ok(dry)
+    assert "4 runs" in dry.stdout and "quick-alpha0.1-s2" in dry.stdout
+
+
+# --------------------------------------------------------------------------- bad input
+def test_missing_and_corrupt_checkpoints(tmp_path, trained):
+    _, run = trained
+    assert_user_error(rostrack("evaluate", "runs/none/checkpoints/final.pt", cwd=tmp_path), "not found")
+    bad = tmp_path / "badrun"
+    (bad / "checkpoints").mkdir(parents=True)
+    (bad / "config.toml").write_text((run / "config.toml").read_text())
+    assert_user_error(rostrack("evaluate", bad, cwd=tmp_path), "no checkpoint")
+    (bad / "checkpoints" / "final.pt").write_bytes(b"this is not a torch file")
+    assert_user_error(rostrack("evaluate", bad, "--episodes", 2, "--steps", 5, cwd=tmp_path), "corrupt")
+    (bad / "checkpoints" / "final.pt").write_bytes((run / "checkpoints" / "final.pt").read_bytes()[:1000])
+    assert_user_error(rostrack("evaluate", bad, "--episodes", 2, "--steps", 5, cwd=tmp_path), "corrupt")
+    assert_user_error(rostrack("render", bad, "--out", "x.gif", cwd=tmp_path), "corrupt")
+
+
+def test_config_errors_are_one_line(tmp_path):
+    (tmp_path / "v1.toml").write_text('env_id = "rostrack/tracking-v1"\n')
+    assert_user_error(rostrack("train", "v1.toml", cwd=tmp_path), "another env version", "rostrack/tracking-v0")
+    (tmp_path / "typo.toml").write_text("[run]\nepisdoes = 3\n")
+    assert_user_error(rostrack("train", "typo.toml", cwd=tmp_path), "typo.toml", "episdoes", "allowed:")
+    assert_user_error(rostrack("train", "quick", "--set", "algo.alfa=1", cwd=tmp_path), "[algo] unknown key 'alfa'")
+    assert_user_error(rostrack("train", "quick", "--set", "run.episodes=-1", cwd=tmp_path), "[run] episodes = -1 is invalid")
+    assert_user_error(rostrack("train", "nothere", cwd=tmp_path), "not found")
+    assert_user_error(rostrack("evaluate", "predefined", "--config", "v1.toml", cwd=tmp_path), "another env version")
+    assert not (tmp_path / "runs").exists()  # nothing written for a bad config
+
+
+def test_unwritable_outputs(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    assert_user_error(rostrack("evaluate", "predefined", "--episodes", 2, "--steps", 5, "--save-errors", "afile/e.npy", cwd=tmp_path), "cannot create")
+    assert_user_error(rostrack("compare", "predefined", "--episodes", 2, "--steps", 5, "--out", "afile/sub", cwd=tmp_path), "cannot create")
+    assert_user_error(rostrack("render", "predefined", "--out", "afile/v.gif", cwd=tmp_path), "cannot create")
+    assert_user_error(rostrack("train", "quick", "--set", 'run.out_dir="afile/runs"', cwd=tmp_path), "cannot create")
+
+
+def test_other_user_mistakes(tmp_path):
+    assert_user_error(rostrack("evaluate", "no-such-policy", cwd=tmp_path), "not found", "baseline")
+    assert_user_error(rostrack("render", "predefined", "--out", "v.avi", cwd=tmp_path), "unknown video format")
+    assert_user_error(rostrack("evaluate", "predefined", "--episodes", 0, cwd=tmp_path), "--episodes must be >= 1")
+    assert_user_error(rostrack("sweep", "quick", "--seeds", "5..1", cwd=tmp_path), "--seeds")
+    assert_user_error(rostrack("evaluate", cwd=tmp_path), "required")
+    assert_user_error(rostrack("frobnicate", cwd=tmp_path), "invalid choice")
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        assert_user_error(rostrack("render", "predefined", "--out", "v.mp4", cwd=tmp_path), "imageio-ffmpeg")
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        assert_user_error(rostrack("sweep", "quick", "--backend", "ray", *TINY_TRAIN, cwd=tmp_path), "pip install 'rostrack[ray]'")

@@ -1,0 +1,145 @@
+"""Run configs: shipped files load, mistakes are one-line errors naming file, key and allowed values."""
+
+from pathlib import Path
+
+import pytest
+
+from experiments import config as cfgmod
+from experiments.config import ConfigError, load_config, loads_config, parse_override
+
+SHIPPED = sorted(cfgmod.CONFIG_DIR.glob("*.toml"))
+PAPER_SET = [
+    f"{t}_{a}" for t in ("test1", "test2a", "test2b") for a in ("ddpg", "td3", "sacc", "saca")
+] + ["depth15_saca", "depth200_saca", "quick"]
+
+
+def test_env_id_matches_the_env():
+    import rostrack_mpe
+
+    assert cfgmod.ENV_ID == rostrack_mpe.ENV_ID
+
+
+def test_every_paper_experiment_has_a_config():
+    names = {p.stem for p in SHIPPED}
+    assert set(PAPER_SET) <= names
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_configs_load_and_validate(path):
+    cfg = load_config(path)
+    assert cfg.run.name
+    from experiments import training
+
+    lcfg = training.learner_config(cfg)  # the [algo] table is valid for the learner
+    assert lcfg.seed == cfg.run.seed and lcfg.num_envs == cfg.run.num_envs
+    # the resolved config round-trips through TOML
+    again = loads_config(cfg.to_toml(), source="resolved.toml")
+    assert again.to_dict() == cfg.to_dict()
+
+
+def test_paper_settings():
+    t1, t2a, t2b = (load_config(f"{t}_saca") for t in ("test1", "test2a", "test2b"))
+    assert (t1.env.error_threshold_m, t2a.env.error_threshold_m, t2b.env.error_threshold_m) == (0.0, 1.0, 0.3)
+    assert load_config("depth200_saca").env.depth_m == 200.0
+    assert load_config("test2b_saca").algo["autotune_alpha"] is True
+    assert load_config("test2b_sacc").algo["autotune_alpha"] is False
+    assert load_config("test2b_sacc").algo["alpha"] == 0.005
+    assert load_config("test2b_td3").run.algorithm == "td3"
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    return path
+
+
+def test_typo_in_a_key_is_an_error(tmp_path):
+    path = _write(tmp_path, '[run]\nepisdoes = 10\n')
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    msg = str(err.value)
+    assert str(path) in msg and "episdoes" in msg and "did you mean 'episodes'" in msg and "allowed:" in msg
+    assert "\n" not in msg
+
+
+def test_typo_in_env_and_algo_keys(tmp_path):
+    with pytest.raises(ConfigError, match=r"\[env\] unknown key 'dept_m'.*depth_m"):
+        load_config(_write(tmp_path, "[env]\ndept_m = 15\n"))
+    from experiments import training
+
+    cfg = load_config(_write(tmp_path, "[algo]\nalfa = 0.1\n"))
+    with pytest.raises(ConfigError, match=r"bad.toml: \[algo\] unknown key 'alfa'.*did you mean 'alpha'.*allowed:"):
+        training.learner_config(cfg)
+    cfg = load_config(_write(tmp_path, "[algo]\nseed = 3\n"))
+    with pytest.raises(ConfigError, match=r"\[algo\] seed: set it in \[run\]"):
+        training.learner_config(cfg)
+
+
+def test_unknown_section(tmp_path):
+    with pytest.raises(ConfigError, match=r"unknown top-level key 'trainig'.*allowed: run, env, algo, eval, env_id"):
+        load_config(_write(tmp_path, "[trainig]\nx = 1\n"))
+
+
+def test_wrong_types_and_ranges(tmp_path):
+    with pytest.raises(ConfigError, match=r"\[run\] episodes = 'ten' is invalid; allowed: an integer in \[1, 1000000000\]"):
+        load_config(_write(tmp_path, '[run]\nepisodes = "ten"\n'))
+    with pytest.raises(ConfigError, match=r"\[run\] algorithm = 'ppo' is invalid; allowed: one of 'ddpg', 'td3', 'sac'"):
+        load_config(_write(tmp_path, '[run]\nalgorithm = "ppo"\n'))
+    with pytest.raises(ConfigError, match=r"\[env\] depth_m=-5.0 is invalid; allowed: a number in"):
+        load_config(_write(tmp_path, "[env]\ndepth_m = -5\n"))
+    with pytest.raises(ConfigError, match=r"\[env\] range_noise='laplace' is invalid"):
+        load_config(_write(tmp_path, '[env]\nrange_noise = "laplace"\n'))
+    with pytest.raises(ConfigError, match=r"\[eval\] confidence = 2.0 is invalid"):
+        load_config(_write(tmp_path, "[eval]\nconfidence = 2.0\n"))
+    with pytest.raises(ConfigError, match=r"\[env\] preset = 'test3' is invalid; allowed: one of 'test1', 'test2a', 'test2b'"):
+        load_config(_write(tmp_path, '[env]\npreset = "test3"\n'))
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_config(_write(tmp_path, "[run\nname = 1\n"))
+
+
+def test_other_env_version(tmp_path):
+    path = _write(tmp_path, 'env_id = "rostrack/tracking-v1"\n[run]\nname = "x"\n')
+    with pytest.raises(ConfigError, match=r"bad.toml: env_id = 'rostrack/tracking-v1' is a config for another env version; this rostrack provides 'rostrack/tracking-v0'"):
+        load_config(path)
+
+
+def test_missing_config():
+    with pytest.raises(ConfigError, match="not found; pass a TOML file or one of the shipped configs: .*quick"):
+        load_config("no_such_config")
+
+
+def test_overrides():
+    assert parse_override("run.episodes=50") == (["run", "episodes"], 50)
+    assert parse_override("env.ls_window=300") == (["env", "ls_window"], 300)
+    assert parse_override("run.name=foo") == (["run", "name"], "foo")  # not TOML: a string
+    assert parse_override('run.name="foo bar"') == (["run", "name"], "foo bar")
+    assert parse_override("algo.actor_hidden_sizes=[128, 64]") == (["algo", "actor_hidden_sizes"], [128, 64])
+    cfg = load_config("quick", ["run.episodes=7", "env.depth_m=200", "env.ls_window=none", "eval.episodes=3"])
+    assert cfg.run.episodes == 7 and cfg.env.depth_m == 200.0 and cfg.env.ls_window is None and cfg.eval.episodes == 3
+    with pytest.raises(ConfigError, match="unknown section 'rn'.*did you mean 'run'"):
+        load_config("quick", ["rn.episodes=3"])
+    with pytest.raises(ConfigError, match="a key needs its section"):
+        load_config("quick", ["episodes=3"])
+    with pytest.raises(ConfigError, match="expected section.key=value"):
+        load_config("quick", ["run.episodes"])
+    with pytest.raises(ConfigError, match=r"\[run\] episodes = 0 is invalid"):
+        load_config("quick", ["run.episodes=0"])
+
+
+def test_run_name_is_checked(tmp_path):
+    with pytest.raises(ConfigError, match="name = '../x' is invalid"):
+        load_config("quick", ["run.name=../x"])
+
+
+def test_name_defaults_to_file_stem(tmp_path):
+    path = tmp_path / "my_run.toml"
+    path.write_text("[run]\nepisodes = 3\n")
+    assert load_config(path).run.name == "my_run"
+
+
+def test_dump_toml_values():
+    text = cfgmod.dump_toml({"a": 1, "t": {"x": 1.5, "s": 'q"uote', "l": [1, 2], "b": True, "n": None, "d": {"k": 2}}})
+    import tomllib
+
+    data = tomllib.loads(text)
+    assert data == {"a": 1, "t": {"x": 1.5, "s": 'q"uote', "l": [1, 2], "b": True, "n": "none", "d": {"k": 2}}}

@@ -1,0 +1,111 @@
+"""The evaluation protocol: paired episodes, shapes, terminations, summaries, the loop-radius study."""
+
+import numpy as np
+import pytest
+
+from experiments import evaluation, metrics
+from experiments.evaluation import evaluate_policy, summarize
+from experiments.policies import baseline, resolve_policy
+from rostrack_mpe import TrackingConfig
+
+CFG = TrackingConfig.preset("test2b")
+
+
+class Constant:
+    def __init__(self, value):
+        self.value, self.name = value, f"const{value}"
+
+    def __call__(self, obs):
+        return np.full(obs.shape[:2] + (1,), self.value)
+
+
+def test_paired_initial_states_and_shapes():
+    results = [
+        evaluate_policy(baseline(name, CFG), CFG, episodes=12, steps=30, seed=5, name=name)
+        for name in ("predefined", "reference-orbit", "straight")
+    ] + [evaluate_policy(Constant(0.7), CFG, episodes=12, steps=30, seed=5)]
+    for res in results:
+        assert res.errors.shape == (12, 30) and np.isfinite(res.errors).all()
+        assert res.initial_errors.shape == (12,)
+    # identical initial states: the step-0 error (tracker-target distance) is the same for all
+    for res in results[1:]:
+        np.testing.assert_array_equal(res.initial_errors, results[0].initial_errors)
+    # different policies do differ later
+    assert not np.allclose(results[0].errors[:, -1], results[2].errors[:, -1])
+    # the first two steps show the tracker-target distance (no estimate yet): hundreds of metres
+    assert np.median(results[0].errors[:, 0]) > 50
+
+
+def test_batch_size_does_not_change_results():
+    a = evaluate_policy(baseline("predefined", CFG), CFG, episodes=10, steps=40, seed=3, batch_size=10)
+    b = evaluate_policy(baseline("predefined", CFG), CFG, episodes=10, steps=40, seed=3, batch_size=3)
+    np.testing.assert_array_equal(a.errors, b.errors)
+    np.testing.assert_array_equal(a.first_termination, b.first_termination)
+
+
+def test_other_seed_other_states():
+    a = evaluate_policy(baseline("predefined", CFG), CFG, episodes=5, steps=5, seed=0)
+    b = evaluate_policy(baseline("predefined", CFG), CFG, episodes=5, steps=5, seed=100)
+    assert not np.allclose(a.initial_errors, b.initial_errors)
+
+
+def test_terminations_are_counted_but_episodes_run_on():
+    # turning hard in place from the start never terminates; flying straight away from a target
+    # (d_max = 1.5 km) may; in every case all steps are recorded.
+    res = evaluate_policy(Constant(0.0), CFG, episodes=20, steps=120, seed=11)
+    assert res.errors.shape == (20, 120)
+    assert ((res.first_termination > 0) == res.terminated).all()
+    assert (res.first_termination <= 120).all()
+
+
+def test_recorded_trajectories():
+    res = evaluate_policy(baseline("predefined", CFG), CFG, episodes=4, steps=50, seed=0, record=2)
+    tr = res.trajectories
+    assert tr["tracker"].shape == (2, 51, 1, 2) and tr["estimate"].shape == (2, 51, 1, 2)
+    # step length 30 m
+    step = np.linalg.norm(np.diff(tr["tracker"][:, :, 0], axis=1), axis=-1)
+    np.testing.assert_allclose(step, 0.03, rtol=1e-6)
+    err = np.linalg.norm(tr["estimate"][:, 1:, 0] - tr["target"][:, 1:, 0], axis=-1) * 1000
+    np.testing.assert_allclose(err, res.errors[:2], rtol=1e-9, atol=1e-9)
+    orbit = evaluation.orbit_stats(tr, 26, 50)
+    assert 50 < orbit["radius_m"] < 200
+
+
+def test_summary_windows_and_reference():
+    results = [evaluate_policy(baseline(n, CFG), CFG, episodes=16, steps=200, seed=1, name=n) for n in ("predefined", "reference-orbit")]
+    s = summarize(results, reference="predefined", reps=200)
+    assert list(s["windows"]) == ["steps 1-75", "steps 3-75", "steps 126-200"]
+    ro = s["policies"]["reference-orbit"]["windows"]["steps 3-75"]
+    w_ro = metrics.window(results[1].errors, 3, 75)
+    w_pp = metrics.window(results[0].errors, 3, 75)
+    assert ro["iqm_m"]["value"] == pytest.approx(metrics.iqm(w_ro))
+    assert ro["relative_change"]["value"] == pytest.approx(metrics.iqm(w_ro) / metrics.iqm(w_pp) - 1)
+    assert ro["probability_of_improvement"]["value"] == pytest.approx(metrics.probability_of_improvement(w_ro, w_pp))
+    assert "relative_change" not in s["policies"]["predefined"]["windows"]["steps 3-75"]
+    with pytest.raises(ValueError, match="not paired"):
+        summarize([results[0], evaluate_policy(baseline("straight", CFG), CFG, episodes=16, steps=200, seed=2)])
+
+
+def test_short_evaluation_windows():
+    assert evaluation.window_steps(200) == evaluation.WINDOWS
+    assert evaluation.window_steps(30) == {"steps 1-30": (1, 30), "steps 3-30": (3, 30)}
+    assert evaluation.window_steps(100) == {"steps 1-75": (1, 75), "steps 3-75": (3, 75), "steps 26-100": (26, 100)}
+
+
+def test_resolve_policy_errors():
+    from experiments.errors import UserError
+
+    with pytest.raises(UserError, match="policy 'nope' not found; allowed: a baseline"):
+        resolve_policy("nope")
+    assert resolve_policy("predefined").kind == "baseline"
+
+
+def test_loop_radius_study_tiny():
+    from experiments.studies import loop_radius_study
+
+    study = loop_radius_study(radii_m=(150.0, 800.0), windows=(30, 300), episodes=4, steps=400, measure_steps=50, reps=50)
+    assert study.iqm_m.shape == (2, 2) and np.isfinite(study.iqm_m).all()
+    # with 30 points an 800 m loop only covers an arc: far worse than 150 m (paper Fig. 5)
+    assert study.iqm_m[0, 1] > 2 * study.iqm_m[0, 0]
+    # with 300 points the large loop is fine
+    assert study.iqm_m[1, 1] < study.iqm_m[0, 1]

@@ -1,0 +1,53 @@
+"""`rostrack reproduce` on the shipped checkpoints (reduced episode count), and the shipped files."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from experiments.policies import SHIPPED_DIR
+from experiments.reproduce import SHIPPED
+
+ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy", "ROSTRACK_DEBUG": ""}
+
+
+@pytest.mark.parametrize("shipped", SHIPPED, ids=lambda s: s.name)
+def test_shipped_policy_files(shipped):
+    folder = SHIPPED_DIR / shipped.name
+    for rel in ("config.toml", "provenance.json", "metrics.jsonl", "checkpoints/final.pt", "TRAINED.md"):
+        assert (folder / rel).is_file(), f"{shipped.name}: {rel} missing"
+    prov = json.loads((folder / "provenance.json").read_text())
+    assert prov["command"].startswith("rostrack train ")
+    assert prov["seed"] >= 0 and prov["episodes"] > 0 and prov["wall_s"] > 0
+    assert (folder / "checkpoints" / "final.pt").stat().st_size < 2_000_000  # small: no replay buffer
+    trained = (folder / "TRAINED.md").read_text()
+    assert prov["command"] in trained and "wall time" in trained
+
+
+def test_reproduce_on_shipped_checkpoints(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "8", "--bootstrap-reps", "100", "--study-episodes", "2", "--out", "rep"],
+        cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "rep"
+    report = (out / "report.md").read_text()
+    assert "The paper's claims beside ours" in report and "-17%" in report and "0.61" in report
+    for fig in ("fig2_3_training_curves", "fig4_trajectories", "fig5_loop_radius", "fig6_depth_trajectories", "fig7_error_per_step"):
+        assert (out / "figures" / f"{fig}.png").is_file() and (out / "figures" / f"{fig}.svg").is_file(), fig
+    summary = json.loads((out / "summary.json").read_text())
+    for name in (SHIPPED[0].name, SHIPPED[1].name, "predefined"):
+        value = summary["test2b_15m"]["policies"][name]["windows"]["steps 1-75"]["iqm_m"]["value"]
+        assert np.isfinite(value)
+    errors = np.load(out / "errors" / "test2b_15m" / f"errors_{SHIPPED[0].name}.npy")
+    assert errors.shape == (8, 200) and np.isfinite(errors).all()
+    assert len(summary["claims"]) >= 6
+    # an existing report folder is refused without --overwrite
+    again = subprocess.run(
+        [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "2", "--out", "rep"],
+        cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=120,
+    )
+    assert again.returncode != 0 and "already exists" in again.stderr and "Traceback" not in again.stderr
