@@ -62,6 +62,29 @@ def parallel_env_rate(min_time_s: float = 1.0, num_trackers: int = 1, num_target
     return iters / elapsed
 
 
+def mpe2_simple_spread_rate(min_time_s: float = 1.0) -> float | None:
+    """MPE2's ``simple_spread_v3`` parallel env (3 agents, continuous actions), measured in the same
+    run as a reference point; None when mpe2 (the ``bench`` extra) is not installed."""
+    try:
+        from mpe2 import simple_spread_v3
+    except ImportError:
+        return None
+    env = simple_spread_v3.parallel_env(continuous_actions=True)
+    env.reset(seed=0)
+    actions = {agent: env.action_space(agent).sample() for agent in env.possible_agents}
+
+    def once() -> None:
+        if not env.agents:
+            env.reset()
+        env.step({agent: actions[agent] for agent in env.agents})
+
+    for _ in range(100):
+        once()
+    iters, elapsed = _timed(once, min_time_s)
+    env.close()
+    return iters / elapsed
+
+
 def vector_env_rate(num_envs: int, num_trackers: int, num_targets: int, autoreset: bool, min_time_s: float = 1.0) -> float:
     from rostrack_mpe import tracking_v0
 
@@ -85,6 +108,9 @@ def env_table(min_time_s: float = 1.0, batch_sizes: Sequence[int] = BATCH_SIZES,
     rows: list[dict[str, Any]] = []
     rate = parallel_env_rate(min_time_s)
     rows.append({"face": "parallel_env", "N/M": "1/1", "B": 1, "autoreset": "on done", "env_steps_per_s": rate})
+    reference = mpe2_simple_spread_rate(min_time_s)
+    if reference is not None:
+        rows.append({"face": "MPE2 simple_spread_v3 (reference)", "N/M": "3 agents", "B": 1, "autoreset": "on done", "env_steps_per_s": reference})
     for n, m in populations:
         for b in batch_sizes:
             for auto in (True, False):
