@@ -68,6 +68,9 @@ class FlatParameters:
 class EnsembleMLP(nn.Module):
     """``num_members`` independent MLPs ``sizes[0] -> ... -> sizes[-1]`` with ReLU between layers.
 
+    ``layers[l]`` is ``(weight, bias)``: ``[E, in, out]`` and ``[E, 1, out]``, or for one member
+    ``[in, out]`` and ``[out]``.
+
     Each member is initialised like ``nn.Linear`` (weights and biases ~ U(-1/sqrt(in), 1/sqrt(in)))
     from ``generator``, so a seed fixes the initial parameters without touching torch's global RNG.
     """
@@ -87,7 +90,10 @@ class EnsembleMLP(nn.Module):
         self.sizes = tuple(int(s) for s in sizes)
         shapes = []
         for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:]):
-            shapes += [(num_members, fan_in, fan_out), (num_members, 1, fan_out)]
+            if num_members == 1:  # plain [in, out] and [out]: no per-member indexing node in autograd
+                shapes += [(fan_in, fan_out), (fan_out,)]
+            else:
+                shapes += [(num_members, fan_in, fan_out), (num_members, 1, fan_out)]
         self.flat = FlatParameters(shapes, device=device, requires_grad=requires_grad)
         self.layers = [(self.flat.params[2 * i], self.flat.params[2 * i + 1]) for i in range(len(self.sizes) - 1)]
         # detached aliases of the same storage, made once: they follow every in-place update
@@ -111,7 +117,7 @@ class EnsembleMLP(nn.Module):
         if self.num_members == 1:
             h = x[0]
             for i, (w, b) in enumerate(layers):
-                h = torch.addmm(b[0], h, w[0])
+                h = torch.addmm(b, h, w)
                 if i < last:
                     h = torch.relu_(h)  # in place: the matmul's backward needs its inputs, not its output
             return h.unsqueeze(0)
@@ -125,8 +131,8 @@ class EnsembleMLP(nn.Module):
 
 
 def numpy_layers(net: EnsembleMLP) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``(weight [E, in, out], bias [E, 1, out])`` per layer as numpy arrays: views of the live
-    parameters on CPU (they follow every in-place update), a fresh host copy on other devices."""
+    """``EnsembleMLP.layers`` as numpy arrays: views of the live parameters on CPU (they follow
+    every in-place update), a fresh host copy on other devices."""
     if net.flat.data.device.type == "cpu":
         return net._numpy_layers
     return [(w.detach().cpu().numpy(), b.detach().cpu().numpy()) for w, b in net.layers]
@@ -218,8 +224,8 @@ class SquashedGaussianActor(_Network):
 
         log pi(a) = log N(u) - sum log(1 - tanh(u)^2), u = mean + std * noise, expanded as
         sum(-noise^2 / 2 - log 2pi / 2 - 2 log 2) + sum(2 (u + softplus(-2u)) - log std): the first
-        sum is a constant for autograd, which keeps the graph short (the same value as
-        ``gaussian_log_prob(noise, log_std) - tanh_log_det_jacobian(u)``; see the tests)."""
+        sum is a constant for autograd (the same value as ``gaussian_log_prob(noise, log_std) -
+        tanh_log_det_jacobian(u)``; see the tests)."""
         mean, log_std = self(obs)
         noise = torch.randn(mean.shape, generator=generator, device=mean.device)
         pre_tanh = torch.addcmul(mean, log_std.exp(), noise)

@@ -157,12 +157,14 @@ def bench_loop(args) -> list[dict]:
             learner = cls(config, make_env())
             learner.learn(64)  # warm-up: fills a batch, first updates
             start, env_steps, updates = time.perf_counter(), learner.num_env_steps, learner.num_gradient_steps
+            episodes = learner.num_episodes
             learner.learn(64 + args.loop_episodes)
             elapsed = time.perf_counter() - start
             results.append({
                 "loop": f"{name} learn(), {phase}",
                 "sps": (learner.num_env_steps - env_steps) / elapsed,
                 "updates": learner.num_gradient_steps - updates,
+                "episode_length": (learner.num_env_steps - env_steps) / (learner.num_episodes - episodes),
             })
             print(f"{results[-1]['loop']:40s} {results[-1]['sps']:9.0f} env steps/s", file=sys.stderr)
     return results
@@ -206,10 +208,12 @@ def main() -> None:
                               f"({ours_row['updates_per_cpu_s'] / theirs['updates_per_cpu_s']:.2f}x)")
             print(f"| {label} / SB3 SAC | " + " | ".join(ratios) + " |")
     if loop:
-        print("\n| whole loop (" + args.env + ", 8 envs, 20 updates / 30 episodes, batch 32) | env steps/s | updates |")
-        print("|---|---:|---:|")
+        print(f"\nWhole loop on {args.env} (8 envs, 20 updates every 30 episodes, batch 32), {args.loop_episodes} episodes:\n")
+        print("| loop | env steps/s | gradient steps | mean episode length |")
+        print("|---|---:|---:|---:|")
         for r in loop:
-            print(f"| {r['loop']} | {r['sps']:.0f} | {r.get('updates', '')} |")
+            length = f"{r['episode_length']:.0f}" if "episode_length" in r else ""
+            print(f"| {r['loop']} | {r['sps']:.0f} | {r.get('updates', '')} | {length} |")
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ measured), so the threshold 0.2 leaves margin without passing an untrained polic
 import numpy as np
 import pytest
 
-from algorithms import DDPGConfig, GymVectorEnv, SACConfig, TargetMatchVectorEnv, TD3Config, make_learner
+from algorithms import DDPGConfig, GymVectorEnv, SACConfig, TargetMatchVectorEnv, TD3Config, config_class, make_learner
 
 GRID = np.linspace(-1.0, 1.0, 41, dtype=np.float32)
 FAST = {
@@ -52,7 +52,7 @@ def test_learns_the_target_matching_task(name):
 @pytest.mark.parametrize("multi_agent", ["shared", "centralised"])
 @pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
 def test_three_trackers_train(algo, multi_agent):
-    config = make_learner(algo).config_class(**{**FAST, "random_episodes": 16}, multi_agent=multi_agent)
+    config = config_class(algo)(**{**FAST, "random_episodes": 16}, multi_agent=multi_agent)
     learner = make_learner(algo, config, TargetMatchVectorEnv(8, 3)).learn(160)
     rows_per_step = 3 * 8 if multi_agent == "shared" else 8
     assert len(learner.replay_buffer) == rows_per_step * learner.num_env_steps // 8
@@ -96,9 +96,9 @@ def _pendulum_return(learner, episodes=8):
 @pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
 def test_learns_pendulum(algo):
     """Pendulum-v1 (returns: random ~ -1200, solved ~ -150): mean deterministic return > -400 after
-    120 episodes (24k env steps, one gradient step per env step, batch 256, lr 1e-3)."""
-    cls = make_learner(algo).config_class
-    config = cls(
+    120 episodes (24k env steps, one gradient step per env step, batch 256, lr 1e-3). Measured with
+    seed 1: DDPG -165, TD3 -167, SAC -168; 35-80 s each on 2 cores."""
+    config = config_class(algo)(
         env_id="Pendulum-v1",
         seed=1,
         buffer_size=100_000,
