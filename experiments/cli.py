@@ -129,7 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true", help="print the runs and exit")
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("bench", help="environment and learner throughput tables", description="Measure env-steps/s of the PettingZoo and vector envs (and learner updates/s if scripts/bench_learner.py exists).")
+    p = sub.add_parser("bench", help="environment and learner throughput tables; `bench learn`: wall time to a good policy", description="`rostrack bench`: env-steps/s of the PettingZoo and vector envs (and learner updates/s if scripts/bench_learner.py exists). `rostrack bench learn`: train a config (default: fast) and evaluate it every few minutes of training wall time against the predefined path on paired states.")
+    p.add_argument("what", nargs="?", choices=("throughput", "learn"), default="throughput", help="throughput tables (default) or the learning-speed table")
+    p.add_argument("--config", default="fast", help="bench learn: the run config to train (default fast)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="bench learn: override a config value (repeatable)")
+    p.add_argument("--minutes", type=float, default=30.0, help="bench learn: training wall-time budget (default 30)")
+    p.add_argument("--eval-every", type=float, default=5.0, help="bench learn: minutes of training between evaluations (default 5)")
+    p.add_argument("--episodes", type=int, default=100, help="bench learn: evaluation episodes (default 100)")
+    p.add_argument("--sb3", action="store_true", help="bench learn: also train Stable-Baselines3's SAC for the same budget (bench extra)")
     p.add_argument("--quick", action="store_true", help="short timings, small batches (for a smoke test)")
     p.add_argument("--no-learners", action="store_true", help="skip the learner table")
     p.add_argument("--out", default=None, help="also write the tables to this markdown file")
@@ -328,7 +335,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from experiments.paths import ensure_parent_writable
 
         out = ensure_parent_writable(args.out, "--out file")
-    text = bench.run_bench(quick=args.quick, learners=not args.no_learners)
+    if args.what == "learn":
+        from experiments import learning_bench
+        from experiments.config import load_config
+
+        if args.minutes <= 0 or args.eval_every <= 0 or args.episodes < 1:
+            raise UserError("--minutes and --eval-every must be > 0 and --episodes >= 1")
+        cfg = load_config(args.config, overrides=args.set)
+        text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes, with_sb3=args.sb3)
+    else:
+        text = bench.run_bench(quick=args.quick, learners=not args.no_learners)
     print(text)
     if out is not None:
         out.write_text(text, encoding="utf-8")
