@@ -322,6 +322,15 @@ class OffPolicyLearner:
         """One gradient step; returns the detached losses by name."""
         raise NotImplementedError
 
+    def _fit_critic(self, batch: TorchBatch, target: torch.Tensor) -> torch.Tensor:
+        """One critic step on the TD ``target`` (every critic head regressed to it); the loss."""
+        q = self.critic(self.layout.critic_input(batch.critic_obs, batch.actions))
+        critic_loss = mse_per_head(q, target)
+        self.critic_optim.zero_grad()
+        critic_loss.backward()
+        self.critic_optim.step()
+        return critic_loss.detach()
+
     def _update_targets(self) -> None:
         raise NotImplementedError
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from algorithms.base import OffPolicyConfig, OffPolicyLearner, check_choice, check_float, check_int, mse_per_head, td_target
+from algorithms.base import OffPolicyConfig, OffPolicyLearner, check_choice, check_float, check_int, td_target
 from algorithms.multiagent import TorchBatch
 from algorithms.networks import DeterministicActor, QEnsemble, soft_update
 from algorithms.noise import make_noise
@@ -115,12 +115,7 @@ class DDPG(OffPolicyLearner):
             # min over the critic heads: the single head for DDPG, the twin minimum for TD3
             next_q = self.critic_target(layout.critic_input(batch.critic_next_obs, next_actions)).amin(0)
             target = td_target(batch.rewards, batch.terminated, next_q, cfg.gamma)
-        q = self.critic(layout.critic_input(batch.critic_obs, batch.actions))
-        critic_loss = mse_per_head(q, target)
-        self.critic_optim.zero_grad()
-        critic_loss.backward()
-        self.critic_optim.step()
-        losses = {"critic_loss": critic_loss.detach()}
+        losses = {"critic_loss": self._fit_critic(batch, target)}
 
         if update_actor:
             actions = self.actor(batch.actor_obs)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from algorithms.base import OffPolicyConfig, OffPolicyLearner, check_float, mse_per_head, td_target
+from algorithms.base import OffPolicyConfig, OffPolicyLearner, check_float, td_target
 from algorithms.ddpg import PUBLIC_CODE_COMMON
 from algorithms.multiagent import TorchBatch
 from algorithms.networks import FlatParameters, QEnsemble, SquashedGaussianActor, soft_update
@@ -121,12 +121,7 @@ class SAC(OffPolicyLearner):
             next_q = self.critic_target(layout.critic_input(batch.critic_next_obs, next_actions)).amin(0)
             soft_value = torch.addcmul(next_q, alpha, next_log_prob, value=-1.0)  # Q' - alpha log pi'
             target = td_target(batch.rewards, batch.terminated, soft_value, cfg.gamma)
-        q = self.critic(layout.critic_input(batch.critic_obs, batch.actions))
-        critic_loss = mse_per_head(q, target)
-        self.critic_optim.zero_grad()
-        critic_loss.backward()
-        self.critic_optim.step()
-        losses = {"critic_loss": critic_loss.detach()}
+        losses = {"critic_loss": self._fit_critic(batch, target)}
 
         if update_actor:
             q_pi = self.critic(layout.actor_critic_input(batch.critic_obs, actions), detach_params=True).amin(0)

@@ -294,6 +294,17 @@ def _tracker_collided(tracker_pos, b, collision_km):
 
 
 @njit(cache=True)
+def _nearest_tracker(tracker_pos, b, x, y):
+    """Distance from the point (x, y) to the nearest tracker of env ``b``."""
+    nearest = math.inf
+    for n in range(tracker_pos.shape[1]):
+        dx = tracker_pos[b, n, 0] - x
+        dy = tracker_pos[b, n, 1] - y
+        nearest = min(nearest, math.sqrt(dx * dx + dy * dy))
+    return nearest
+
+
+@njit(cache=True)
 def paper_reward(
     tracker_pos, estimate, has_estimate, error_km, lam, distance_th, error_th, max_distance, min_distance,
     collision_km, far_penalty, near_penalty, collision_penalty, reward, terminated,
@@ -311,11 +322,7 @@ def paper_reward(
             e = error_km[b, m]
             r += lam * (0.5 - e) if e > error_th else 1.0
             if has_estimate[b, m]:
-                nearest = math.inf
-                for n in range(num_trackers):
-                    dx = tracker_pos[b, n, 0] - estimate[b, m, 0]
-                    dy = tracker_pos[b, n, 1] - estimate[b, m, 1]
-                    nearest = min(nearest, math.sqrt(dx * dx + dy * dy))
+                nearest = _nearest_tracker(tracker_pos, b, estimate[b, m, 0], estimate[b, m, 1])
                 r += lam * (0.5 - nearest) if nearest > distance_th else 1.0
         far = False
         near = False
@@ -359,11 +366,7 @@ def reference_reward(
         for m in range(num_targets):
             e = error_km[b, m]
             per_target += 1.0 if e < error_th else lam * (error_offset - e)
-            nearest = math.inf
-            for n in range(num_trackers):
-                dx = tracker_pos[b, n, 0] - target_pos[b, m, 0]
-                dy = tracker_pos[b, n, 1] - target_pos[b, m, 1]
-                nearest = min(nearest, math.sqrt(dx * dx + dy * dy))
+            nearest = _nearest_tracker(tracker_pos, b, target_pos[b, m, 0], target_pos[b, m, 1])
             per_target += 1.0 if nearest < distance_th else lam * (distance_offset - nearest)
         r = num_trackers * per_target
         done = False
