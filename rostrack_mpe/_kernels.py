@@ -217,16 +217,17 @@ def ls_solve_rows(
 # --------------------------------------------------------------------------- observation
 @njit(cache=True)
 def observe(
-    reference_layout, tracker_pos, heading, speed, estimate, has_estimate, ranges, depth_km, origin, out,
+    rows, reference_layout, tracker_pos, heading, speed, estimate, has_estimate, ranges, depth_km, origin, out,
 ):  # fmt: skip
-    """Per-tracker observations (section III-F) into ``out`` [B, N, obs_dim] float32.
+    """Per-tracker observations (section III-F) of the envs ``rows`` into ``out`` [B, N, obs_dim].
 
     Paper layout: [p, v (m/s), p - q_hat_j, p_k - p (k != i), z_j]; p - q_hat is 0 without an
     estimate. Reference layout: [v (km/s), p, q_hat_j - p, p_k - p, z_j, depth_j, origin].
     """
-    num_envs, num_trackers = heading.shape
+    num_trackers = heading.shape[1]
     num_targets = estimate.shape[1]
-    for b in range(num_envs):
+    for i in range(rows.shape[0]):
+        b = rows[i]
         for n in range(num_trackers):
             px = tracker_pos[b, n, 0]
             py = tracker_pos[b, n, 1]

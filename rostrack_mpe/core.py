@@ -134,7 +134,7 @@ class TrackingWorld:
             num_envs, config.num_targets, config.ls_window, config.ls_min_isotropy
         )
         self._depth_km_sq = np.zeros((num_envs, config.num_targets))
-        self._rows = np.arange(num_envs)
+        self.all_rows = np.arange(num_envs)
         self._motion = _MOTION_CODES[config.target_motion]
         # One generator per env row; the faces own and (re)seed them.
         self.rngs: list[np.random.Generator] = [np.random.default_rng(row) for row in range(num_envs)]
@@ -208,7 +208,7 @@ class TrackingWorld:
             tape.yaw, cfg.step_length_km, self._motion, s.target_pos, s.target_step, s.target_speed,
             tape.target_heading, tape.levy_step,
         )  # fmt: skip
-        self._measure(self._rows, slots)
+        self._measure(self.all_rows, slots)
 
     def _measure(self, rows: np.ndarray, slots: np.ndarray) -> None:
         """Ranges from every tracker to every target and the LS update, for ``rows``."""

@@ -29,13 +29,17 @@ class TrackingScenario:
     def __init__(self, config: TrackingConfig):
         self.config = config
 
-    def observe(self, world: TrackingWorld) -> np.ndarray:
-        """Per-tracker observations, float32 [B, N, obs_dim] (layouts in ``_kernels.observe``)."""
+    def observe(self, world: TrackingWorld, rows: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
+        """Per-tracker observations, float32 [B, N, obs_dim] (layouts in ``_kernels.observe``).
+
+        With ``rows`` and ``out``, only those envs' rows of ``out`` are rewritten (after a reset).
+        """
         cfg, s, est = self.config, world.state, world.estimator
-        out = np.empty((world.num_envs, cfg.num_trackers, cfg.obs_dim), dtype=np.float32)
+        if out is None:
+            out = np.empty((world.num_envs, cfg.num_trackers, cfg.obs_dim), dtype=np.float32)
         _kernels.observe(
-            cfg.observation_layout == "reference", s.tracker_pos, s.heading, cfg.speed_mps, est.estimate,
-            est.has_estimate, s.ranges, s.depth_km, s.in_range_origin, out,
+            world.all_rows if rows is None else rows, cfg.observation_layout == "reference", s.tracker_pos,
+            s.heading, cfg.speed_mps, est.estimate, est.has_estimate, s.ranges, s.depth_km, s.in_range_origin, out,
         )  # fmt: skip
         return out
 
@@ -54,10 +58,12 @@ class TrackingScenario:
         floor = self.config.shaping_error_floor_m / 1000.0
         return -self.config.error_shaping * np.log(np.maximum(error_km, floor) / floor).sum(axis=-1)
 
-    def reward(self, world: TrackingWorld) -> tuple[np.ndarray, np.ndarray]:
-        """Shared reward [B] and termination flags [B] of the step just taken (eqs. 6-8)."""
+    def reward(self, world: TrackingWorld, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Shared reward [B] and termination flags [B] of the step just taken (eqs. 6-8).
+
+        ``error`` is ``estimate_error_km(world)`` of this step.
+        """
         cfg, s, est = self.config, world.state, world.estimator
-        error = self.estimate_error_km(world)
         reward = np.empty(world.num_envs)
         terminated = np.empty(world.num_envs, dtype=bool)
         if cfg.reward_form == "paper":
@@ -82,13 +88,13 @@ class TrackingScenario:
             s.shaping_potential[:] = potential
         return reward, terminated
 
-    def info(self, world: TrackingWorld) -> dict[str, np.ndarray]:
+    def info(self, world: TrackingWorld, error: np.ndarray) -> dict[str, np.ndarray]:
         """Per-env arrays that evaluation reads (the policy sees only the observation)."""
         est = world.estimator
         return {
             "estimate": est.estimate.copy(),  # [B, M, 2] km
             "target": world.state.target_pos.copy(),  # [B, M, 2] km
-            "error_m": 1000.0 * self.estimate_error_km(world),  # [B, M]
+            "error_m": 1000.0 * error,  # [B, M]
             "num_points": est.num_points().copy(),  # [B, M]
             "has_estimate": est.has_estimate.copy(),  # [B, M]
             "degenerate": est.degenerate.copy(),  # [B, M]

@@ -67,7 +67,7 @@ class TrackingVectorEnv:
         self.world.reset_rows(self._all_rows)
         self.scenario.reset_rows(self.world, self._all_rows)
         self._obs = self.scenario.observe(self.world)
-        return self._obs, self.scenario.info(self.world)
+        return self._obs, self.scenario.info(self.world, self.scenario.estimate_error_km(self.world))
 
     def seed(self, seed: int | Sequence[int] | None) -> None:
         """Give each row a fresh generator (``gymnasium.utils.seeding.np_random``)."""
@@ -96,16 +96,17 @@ class TrackingVectorEnv:
         world = self.world
         world.step(clipped)
         obs = self.scenario.observe(world)
-        reward, terminated = self.scenario.reward(world)
+        error = self.scenario.estimate_error_km(world)
+        reward, terminated = self.scenario.reward(world, error)
         truncated = (world.state.step_count >= self.config.max_cycles) & ~terminated
-        infos = self.scenario.info(world)
+        infos = self.scenario.info(world, error)
         infos["final_observation"] = obs
         done = terminated | truncated
         if self.autoreset and done.any():
             ended = np.flatnonzero(done)
             world.reset_rows(ended)
             self.scenario.reset_rows(world, ended)
-            obs = self.scenario.observe(world)
+            obs = self.scenario.observe(world, ended, obs.copy())
         self._obs = obs
         n = self.num_agents
         rewards = np.repeat(reward.astype(np.float32)[:, None], n, axis=1)
