@@ -31,13 +31,16 @@ def advance(
     actions, slots, heading, tracker_pos, current, max_yaw, yaw_std, yaw_tape, step_len,
     motion, target_pos, target_step, target_speed, heading_tape, levy_tape,
 ):  # fmt: skip
-    """One step of tracker kinematics (paper eq. 2) and target motion for every env."""
+    """One step of tracker kinematics (paper eq. 2) and target motion for every env.
+
+    ``actions`` [B, N] must be finite; they are clipped to [-1, 1] here.
+    """
     num_envs, num_trackers = heading.shape
     num_targets = target_pos.shape[1]
     for b in range(num_envs):
         k = slots[b]
         for n in range(num_trackers):
-            dpsi = max_yaw * actions[b, n]
+            dpsi = max_yaw * min(max(actions[b, n], -1.0), 1.0)  # actions are clipped to [-1, 1]
             if yaw_std > 0.0:
                 dpsi += yaw_std * yaw_tape[b, k, n]  # actuation noise w of eq. 2
             psi = (heading[b, n] + dpsi) % TWO_PI

@@ -196,7 +196,7 @@ class TrackingWorld:
 
     # --- step
     def step(self, actions: np.ndarray) -> None:
-        """Advance all envs one step; ``actions`` [B, N] already clipped to [-1, 1]."""
+        """Advance all envs one step; ``actions`` [B, N] finite (clipped to [-1, 1] in the kernel)."""
         cfg, s, tape = self.config, self.state, self.tape
         s.step_count += 1
         slots = s.step_count % tape.block

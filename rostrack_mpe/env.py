@@ -77,17 +77,17 @@ class TrackingParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions or actions[a] is None]
         if missing:
             raise ValueError(f"actions are missing for {missing}; expected one Box(-1, 1, (1,)) action per agent")
-        batch = np.empty((1, len(self.agents), 1))
+        batch = np.empty((1, len(self.possible_agents)))
         for i, agent in enumerate(self.possible_agents):
             value = np.asarray(actions[agent], dtype=np.float64)
             if value.size != 1:
                 raise ValueError(f"action of {agent} has shape {value.shape}; expected (1,)")
-            batch[0, i, 0] = value.reshape(())
-        obs, rewards, terminated, truncated, info = self._batch.step(batch)
+            batch[0, i] = value.reshape(())
+        obs, reward, terminated, truncated, info = self._batch.step_envs(self._batch.validate_actions(batch))
         observations = self._per_agent_obs(obs)
         infos = self._per_agent_info(info)
-        reward = float(rewards[0, 0])
-        term, trunc = bool(terminated[0, 0]), bool(truncated[0, 0])
+        reward = float(reward[0])
+        term, trunc = bool(terminated[0]), bool(truncated[0])
         agents = self.agents
         self.agents = [] if term or trunc else list(agents)
         self._record_frame()

@@ -89,12 +89,24 @@ class TrackingVectorEnv:
         self._seeded = True
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        """Step all B envs with ``actions`` [B, N, 1] (or [B, N]) in [-1, 1]."""
+        """Step all B envs with ``actions`` [B, N, 1] (or [B, N]) in [-1, 1].
+
+        Returns obs [B, N, obs_dim], rewards [B, N] float32, terminated and truncated [B, N], infos.
+        """
+        obs, reward, terminated, truncated, infos = self.step_envs(self.validate_actions(actions))
+        n = self.num_agents
+        rewards = np.repeat(reward[:, None], n, axis=1)
+        return obs, rewards, np.repeat(terminated[:, None], n, axis=1), np.repeat(truncated[:, None], n, axis=1), infos
+
+    def step_envs(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """``step`` with per-env (not per-tracker) reward [B] float32, terminated [B] and truncated [B].
+
+        ``actions`` are validated [B, N] (see ``validate_actions``); the faces call this.
+        """
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        clipped = self.validate_actions(actions)
         world = self.world
-        world.step(clipped)
+        world.step(actions)
         obs = self.scenario.observe(world)
         error = self.scenario.estimate_error_km(world)
         reward, terminated = self.scenario.reward(world, error)
@@ -108,22 +120,20 @@ class TrackingVectorEnv:
             self.scenario.reset_rows(world, ended)
             obs = self.scenario.observe(world, ended, obs.copy())
         self._obs = obs
-        n = self.num_agents
-        rewards = np.repeat(reward.astype(np.float32)[:, None], n, axis=1)
-        return obs, rewards, np.repeat(terminated[:, None], n, axis=1), np.repeat(truncated[:, None], n, axis=1), infos
+        return obs, reward.astype(np.float32), terminated, truncated, infos
 
     def validate_actions(self, actions: Any) -> np.ndarray:
-        """Check shape and finiteness, clip to [-1, 1]; returns float64 [B, N]."""
+        """Check shape and finiteness; returns float64 [B, N] (clipped to [-1, 1] when applied)."""
         array = np.asarray(actions, dtype=np.float64)
-        if array.shape == self._action_shape[:2]:
-            array = array[..., None]
-        if array.shape != self._action_shape:
+        if array.shape == self._action_shape:
+            array = array[..., 0]
+        elif array.shape != self._action_shape[:2]:
             raise ValueError(
                 f"actions have shape {array.shape}; expected {self._action_shape} (envs, trackers, 1)"
             )
         if not np.isfinite(array).all():
             raise ValueError("actions contain NaN or inf; allowed: finite numbers (clipped to [-1, 1])")
-        return np.clip(array[..., 0], -1.0, 1.0)
+        return array
 
     def state(self) -> np.ndarray:
         """Centralised state per env: [B, N * obs_dim]."""
