@@ -136,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--minutes", type=float, default=30.0, help="bench learn: training wall-time budget (default 30)")
     p.add_argument("--eval-every", type=float, default=5.0, help="bench learn: minutes of training between evaluations (default 5)")
     p.add_argument("--episodes", type=int, default=100, help="bench learn: evaluation episodes (default 100)")
-    p.add_argument("--sb3", action="store_true", help="bench learn: also train Stable-Baselines3's SAC for the same budget (bench extra)")
+    p.add_argument("--learner", choices=("ours", "sb3", "both"), default="ours", help="bench learn: our learner (default), Stable-Baselines3's SAC on the Gymnasium face for the same budget (bench extra), or both")
     p.add_argument("--quick", action="store_true", help="short timings, small batches (for a smoke test)")
     p.add_argument("--no-learners", action="store_true", help="skip the learner table")
     p.add_argument("--out", default=None, help="also write the tables to this markdown file")
@@ -342,7 +342,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if args.minutes <= 0 or args.eval_every <= 0 or args.episodes < 1:
             raise UserError("--minutes and --eval-every must be > 0 and --episodes >= 1")
         cfg = load_config(args.config, overrides=args.set)
-        text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes, with_sb3=args.sb3)
+        text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes, learners=args.learner)
     else:
         text = bench.run_bench(quick=args.quick, learners=not args.no_learners)
     print(text)

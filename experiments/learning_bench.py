@@ -8,7 +8,7 @@ error (steps 3-75) and the steady-state IQM error (steps 126-200), their change 
 predefined path, and the probability of improvement on the transient window with its 95%
 bootstrap interval.
 
-``--sb3`` trains Stable-Baselines3's SAC for the same wall-time budget on the single-tracker
+``--learner sb3`` (or ``both``) trains Stable-Baselines3's SAC for the same wall-time budget on the single-tracker
 Gymnasium face of the same env (``rostrack_mpe.gym_env``), with the same network sizes, and
 reports it the same way.
 """
@@ -95,8 +95,9 @@ def ours(cfg: Any, budget_s: float, eval_every_s: float, reference: _Reference, 
     return points
 
 
-def sb3_sac(env_config: Any, seed: int, budget_s: float, eval_every_s: float, reference: _Reference, report: Callable[[CurvePoint], None]) -> list[CurvePoint]:
-    """SB3's SAC (auto alpha, net_arch [64, 32], its default hyperparameters) on the Gymnasium face."""
+def sb3_sac(train_config: Any, seed: int, budget_s: float, eval_every_s: float, reference: _Reference, report: Callable[[CurvePoint], None]) -> list[CurvePoint]:
+    """SB3's SAC (auto alpha, net_arch [64, 32], its default hyperparameters) on the Gymnasium face
+    of the run's env (``train_config``, the same reward as ours)."""
     try:
         from stable_baselines3 import SAC
         from stable_baselines3.common.env_util import make_vec_env
@@ -107,7 +108,7 @@ def sb3_sac(env_config: Any, seed: int, budget_s: float, eval_every_s: float, re
     from rostrack_mpe.gym_env import TrackingGymEnv
 
     torch.set_num_threads(1)
-    venv = make_vec_env(lambda: TrackingGymEnv(env_config), n_envs=1, seed=seed)
+    venv = make_vec_env(lambda: TrackingGymEnv(train_config), n_envs=1, seed=seed)
     model = SAC("MlpPolicy", venv, policy_kwargs={"net_arch": [64, 32]}, seed=seed, verbose=0)
 
     def policy(obs: np.ndarray) -> np.ndarray:
@@ -122,7 +123,7 @@ def sb3_sac(env_config: Any, seed: int, budget_s: float, eval_every_s: float, re
         trained += time.perf_counter() - start
         steps += chunk
         if trained >= next_eval or trained >= budget_s:
-            episodes = steps // env_config.max_cycles  # approximate: episodes can end early
+            episodes = steps // train_config.max_cycles  # approximate: episodes can end early
             point = reference.point("SB3 SAC", policy, trained, episodes)
             points.append(point)
             report(point)
@@ -144,7 +145,7 @@ def format_point(p: CurvePoint) -> str:
     )
 
 
-def run(cfg: Any, minutes: float, eval_every_min: float, episodes: int = 100, with_sb3: bool = False, seed: int = DEFAULT_EVAL_SEED) -> str:
+def run(cfg: Any, minutes: float, eval_every_min: float, episodes: int = 100, learners: str = "ours", seed: int = DEFAULT_EVAL_SEED) -> str:
     """Print the table row by row as it is measured and return it as markdown."""
     from rostrack_mpe import TrackingConfig
 
@@ -159,7 +160,8 @@ def run(cfg: Any, minutes: float, eval_every_min: float, episodes: int = 100, wi
         lines.append(format_point(point))
         print(lines[-1], flush=True)
 
-    ours(cfg, minutes * 60.0, eval_every_min * 60.0, reference, report)
-    if with_sb3:
-        sb3_sac(env_config, cfg.run.seed, minutes * 60.0, eval_every_min * 60.0, reference, report)
+    if learners in ("ours", "both"):
+        ours(cfg, minutes * 60.0, eval_every_min * 60.0, reference, report)
+    if learners in ("sb3", "both"):
+        sb3_sac(cfg.env, cfg.run.seed, minutes * 60.0, eval_every_min * 60.0, reference, report)
     return "\n".join(lines) + "\n"

@@ -228,3 +228,24 @@ def test_other_user_mistakes(tmp_path):
         import ray  # noqa: F401
     except ImportError:
         assert_user_error(rostrack("sweep", "quick", "--backend", "ray", *TINY_TRAIN, cwd=tmp_path), "pip install 'rostrack[ray]'")
+
+
+def test_bench_learn_prints_a_finite_table(tmp_path):
+    out = tmp_path / "learn.md"
+    proc = rostrack(
+        "bench", "learn", "--minutes", "0.02", "--eval-every", "0.01", "--episodes", "4", "--out", out,
+        "--set", "run.num_envs=4", "--set", "algo.updates_per_round=2", cwd=tmp_path,
+    )
+    assert_ok(proc)
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| sac (fast)")]
+    assert rows, out.read_text()
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        transient, steady = float(cells[3]), float(cells[5])
+        assert np.isfinite(transient) and np.isfinite(steady) and transient > 0 and steady > 0
+    baseline = next(line for line in out.read_text().splitlines() if line.startswith("| predefined path"))
+    assert float(baseline.split("|")[4]) > 0
+
+
+def test_bench_learn_rejects_a_bad_budget(tmp_path):
+    assert_user_error(rostrack("bench", "learn", "--minutes", "0", cwd=tmp_path), "--minutes")
