@@ -345,7 +345,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes, learners=args.learner)
     else:
         text = bench.run_bench(quick=args.quick, learners=not args.no_learners)
-    print(text)
+        print(text)  # bench learn prints its rows as they are measured
     if out is not None:
         out.write_text(text, encoding="utf-8")
     return 0
