@@ -146,31 +146,10 @@ def load_learner(checkpoint: str | Path, cfg: RunConfig | None = None) -> Any:
     except UserError:
         raise
     except Exception as exc:  # torch.load raises many types for a damaged file
-        first = exc
-    try:
-        # A checkpoint written by an older learner version (e.g. without a newer generator state)
-        # still holds the config, the network sizes and the weights: enough to act.
-        return _load_weights_only(cls, checkpoint)
-    except Exception:
-        reason = " ".join(str(first).split())[:200]
+        reason = " ".join(str(exc).split())[:200]
         raise UserError(
-            f"checkpoint {checkpoint} is corrupt or not a rostrack {algorithm} checkpoint ({type(first).__name__}: {reason})"
+            f"checkpoint {checkpoint} is corrupt or not a rostrack {algorithm} checkpoint ({type(exc).__name__}: {reason})"
         ) from None
-
-
-def _load_weights_only(cls: type, checkpoint: Path) -> Any:
-    """An inference-only learner from a checkpoint's config, spec and network weights."""
-    import torch
-    from algorithms import checkpoint as ckpt
-    from algorithms.base import EnvSpec
-
-    state = ckpt.from_saveable(ckpt.load(checkpoint))
-    if state.get("algorithm") != cls.name:
-        raise ValueError(f"holds a {state.get('algorithm')!r} learner")
-    learner = cls(cls.config_class.from_dict(state["config"]), env=None, spec=EnvSpec(**state["spec"]))
-    for name, net in learner._networks().items():
-        net.flat.data.copy_(torch.as_tensor(state["networks"][name]))
-    return learner
 
 
 def _algorithm_of(checkpoint: Path) -> str:
