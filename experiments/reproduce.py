@@ -86,7 +86,7 @@ def _trained_md(dest: Path, name: str) -> str:
         f"- algorithm: {prov.get('algorithm', '?')}, seed {prov.get('seed', '?')}",
         f"- episodes: {prov.get('episodes', '?')} ({prov.get('env_steps', '?')} env steps, {prov.get('gradient_steps', '?')} gradient steps)",
         f"- wall time: {prov.get('wall_s', '?')} s on {prov.get('host', '?')}, torch threads {prov.get('torch_threads', '?')}",
-        f"- finished: {prov.get('finished_at', '?')}, git commit {prov.get('git_commit', '?')}",
+        f"- finished: {prov.get('finished_at', '?')}, started from git commit {prov.get('git_commit', '?')}",
         f"- versions: {prov.get('versions', '?')}",
         "",
         "Files: `config.toml` (the resolved run config), `checkpoints/final.pt` (weights, no replay buffer),",

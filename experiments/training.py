@@ -209,6 +209,7 @@ def train_run(
         progress(f"training {cfg.run.name}: {cfg.run.algorithm}, {cfg.run.episodes} episodes, {cfg.run.num_envs} envs, seed {cfg.run.seed} -> {run_dir}")
     start = time.perf_counter()
     started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    commit_at_start = _git_commit()  # the code this process loaded, not what HEAD is when it ends
     previous = _previous_wall(run_dir) if resume else 0.0
     try:
         learner.learn(
@@ -243,7 +244,7 @@ def train_run(
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "resumed": bool(resume),
         "versions": _versions(torch),
-        "git_commit": _git_commit(),
+        "git_commit": commit_at_start,
         "host": f"{platform.node()} ({os.cpu_count()} CPUs, {platform.machine()})",
         "torch_threads": torch.get_num_threads(),
     }
