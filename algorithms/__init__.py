@@ -48,15 +48,11 @@ def make_learner(name: str, config: OffPolicyConfig | dict | None = None, env=No
 
 def load_learner(path, env=None) -> OffPolicyLearner:
     """Load a checkpoint of any of the algorithms (file, or directory of checkpoints)."""
-    from pathlib import Path
-
     from algorithms import checkpoint as ckpt
 
-    path = Path(path)
-    file = ckpt.latest_checkpoint(path) if path.is_dir() else path
-    if file is None:
-        raise FileNotFoundError(f"no checkpoint_*.pt in {path}")
-    return _lookup(ckpt.load(file)["algorithm"]).load(file, env)
+    file = ckpt.resolve(path)
+    state = ckpt.from_saveable(ckpt.load(file))
+    return _lookup(state.get("algorithm"))._from_state(state, file, env)
 
 
 __all__ = [

@@ -31,9 +31,10 @@ a checkpoint when it returns (for such envs one more sync point, so that continu
 process and resuming from that file agree). ``save()`` outside the loop stores the same state; for
 an env without ``get_state`` the learner loaded from it starts the next sync point's episodes.
 
-A loss that turns NaN or infinite stops training with ``NonFiniteLossError`` (naming the gradient
-step and the loss); losses are checked once per update round, before anything can be checkpointed,
-so the last checkpoint on disk is the last good one.
+A loss or a network's parameters that turn NaN or infinite stop training with
+``NonFiniteLossError`` (naming the gradient step and the loss or network); both are checked once per
+update round, before anything can be checkpointed, so the last checkpoint on disk is the last good
+one.
 """
 
 from __future__ import annotations
@@ -56,23 +57,31 @@ from algorithms.multiagent import MULTI_AGENT_MODES, TorchBatch, make_layout
 from algorithms.schedules import BatchSizeSchedule
 
 DELAY_UNITS = ("gradient_step", "update_round")
+VECTOR_ENV_ATTRIBUTES = ("num_envs", "num_agents", "single_observation_space", "single_action_space", "reset", "step")
 CHECKPOINT_FORMAT = 1
 
 Callback = Callable[["OffPolicyLearner", dict], Any]
 
 
 class NonFiniteLossError(RuntimeError):
-    """A loss became NaN or infinite; training stopped before anything else was written."""
+    """A loss (``loss_name``) or the parameters of a network (``network``, then ``loss_name`` is None)
+    became NaN or infinite; training stopped before anything else was written."""
 
-    def __init__(self, step: int, loss_name: str, value: float):
-        self.step, self.loss_name, self.value = step, loss_name, value
+    def __init__(self, step: int, loss_name: str | None, value: float, network: str | None = None):
+        self.step, self.loss_name, self.value, self.network = step, loss_name, value, network
+        what = f"{loss_name} is {value}" if network is None else f"a parameter of {network} is {value}"
         super().__init__(
-            f"{loss_name} is {value} at gradient step {step}; training stopped "
+            f"{what} at gradient step {step}; training stopped "
             "(the last checkpoint on disk, if any, predates this step and is intact)"
         )
 
 
 # --- validation helpers: each raises ValueError naming the field and the allowed range
+
+
+def is_int_at_least(value, low: int) -> bool:
+    """``value`` is an integer (not a bool) >= ``low``."""
+    return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= low
 
 
 def check_int(cfg, name: str, low: int, high: int | None = None) -> None:
@@ -145,8 +154,6 @@ class OffPolicyConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "batch_size", BatchSizeSchedule.coerce(self.batch_size))
-        object.__setattr__(self, "actor_hidden_sizes", tuple(self.actor_hidden_sizes))
-        object.__setattr__(self, "critic_hidden_sizes", tuple(self.critic_hidden_sizes))
         check_int(self, "seed", 0)
         if not isinstance(self.env_id, str) or not self.env_id:
             raise ValueError(f"env_id={self.env_id!r} is invalid; allowed: a non-empty string")
@@ -160,8 +167,13 @@ class OffPolicyConfig:
             check_int(self, "torch_threads", 1)
         for name in ("actor_hidden_sizes", "critic_hidden_sizes"):
             sizes = getattr(self, name)
-            if not sizes or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in sizes):
+            if (
+                not isinstance(sizes, (list, tuple))
+                or not sizes
+                or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 1 for s in sizes)
+            ):
                 raise ValueError(f"{name}={sizes!r} is invalid; allowed: a non-empty sequence of integers >= 1")
+            object.__setattr__(self, name, tuple(sizes))
         check_choice(self, "multi_agent", MULTI_AGENT_MODES)
         check_float(self, "gamma", 0.0, 1.0)
         check_float(self, "tau", 0.0, 1.0, low_open=True)
@@ -215,6 +227,12 @@ class EnvSpec:
 
     @classmethod
     def from_env(cls, env) -> EnvSpec:
+        missing = [name for name in VECTOR_ENV_ATTRIBUTES if not hasattr(env, name)]
+        if missing:
+            raise ValueError(
+                f"env {type(env).__name__} lacks {', '.join(missing)}: the learners need the vector env interface "
+                "of algorithms.envs (for a Gymnasium task, wrap it in algorithms.envs.GymVectorEnv)"
+            )
         obs_space, act_space = env.single_observation_space, env.single_action_space
         if len(obs_space.shape) != 1 or len(act_space.shape) != 1:
             raise ValueError(
@@ -276,7 +294,7 @@ class OffPolicyLearner:
             spec = env_spec
             self._check_env_rows(self.env)
         self.spec = spec
-        self.layout = make_layout(config.multi_agent, spec.num_agents, spec.obs_dim, spec.action_dim)
+        self.layout = make_layout(config.multi_agent, spec.num_agents, spec.obs_dim, spec.action_dim, self.device)
 
         # independent streams from the one seed: replay sampling, random-phase actions, exploration
         # noise (DDPG/TD3) or action samples (SAC), predict(deterministic=False), network
@@ -318,13 +336,17 @@ class OffPolicyLearner:
     def _optimizers(self) -> dict:
         raise NotImplementedError
 
+    def _parameters(self) -> dict[str, torch.Tensor]:
+        """Every parameter buffer by name (networks, targets, SAC's log alpha): checked after each round."""
+        return {name: net.flat.data for name, net in self._networks().items()}
+
     def _gradient_step(self, batch: TorchBatch, update_actor: bool) -> dict[str, torch.Tensor]:
         """One gradient step; returns the detached losses by name."""
         raise NotImplementedError
 
     def _fit_critic(self, batch: TorchBatch, target: torch.Tensor) -> torch.Tensor:
         """One critic step on the TD ``target`` (every critic head regressed to it); the loss."""
-        q = self.critic(self.layout.critic_input(batch.critic_obs, batch.actions))
+        q = self.critic(batch.critic_input)
         critic_loss = mse_per_head(q, target)
         self.critic_optim.zero_grad()
         critic_loss.backward()
@@ -403,16 +425,26 @@ class OffPolicyLearner:
         ``callback(learner, row)`` runs after every logged row (``row``: the scalars by name plus
         ``"episodes"``); returning ``False`` stops training. With ``resume=True`` and a checkpoint in
         ``checkpoint_dir``, training continues from the newest one (the config must be equal).
-        Scheduled checkpoints and a final one go to ``checkpoint_dir`` when given.
+        Scheduled checkpoints and a final one go to ``checkpoint_dir`` when given; without
+        ``resume`` it must not hold checkpoints from beyond this learner's episode count (another
+        run's, which pruning would keep in place of this run's).
         """
-        if isinstance(total_episodes, bool) or not isinstance(total_episodes, (int, np.integer)) or total_episodes < 1:
+        if not is_int_at_least(total_episodes, 1):
             raise ValueError(f"total_episodes={total_episodes!r} is invalid; allowed: an integer >= 1")
+        if resume and checkpoint_dir is None:
+            raise ValueError("resume=True needs a checkpoint_dir to resume from; allowed: a directory path")
+        latest = None if checkpoint_dir is None else ckpt.latest_checkpoint(checkpoint_dir)
         resumed_at = None
-        if resume and checkpoint_dir is not None and (latest := ckpt.latest_checkpoint(checkpoint_dir)) is not None:
+        if resume and latest is not None:
             state = ckpt.from_saveable(ckpt.load(latest))
             self._check_compatible(state)
             self._load_state(state)
             resumed_at = self.num_episodes
+        elif latest is not None and (other := ckpt.checkpoint_episodes(latest)) > self.num_episodes:
+            raise ValueError(
+                f"checkpoint_dir {checkpoint_dir} holds another run's checkpoints (up to episode {other}); "
+                "pass resume=True to continue that run, or use an empty folder"
+            )
         env = self._require_env()
         if self._pending_env_state is not None:
             if not self.env_is_stateful:
@@ -454,10 +486,7 @@ class OffPolicyLearner:
     def _collect_step(self, env) -> int:
         """Act, step the env, store the transitions; returns the number of episodes that finished."""
         obs = self._obs
-        if self.num_episodes < self.config.random_episodes:
-            actions = self.action_rng.uniform(-1.0, 1.0, (obs.shape[0], obs.shape[1], self.spec.action_dim)).astype(np.float32)
-        else:
-            actions = self._act(obs, "explore")
+        actions = self._training_actions(obs)
         next_obs, rewards, terminated, truncated, infos = env.step(actions)
         final_obs = infos.get("final_observation", next_obs)
         self.layout.store(self.replay_buffer, obs, actions, rewards, final_obs, terminated, truncated)
@@ -469,6 +498,12 @@ class OffPolicyLearner:
             self.num_episodes += finished
             self._on_episodes_end(done)
         return finished
+
+    def _training_actions(self, obs: np.ndarray) -> np.ndarray:
+        """Uniform random actions during the random-start phase, then the policy with exploration."""
+        if self.num_episodes < self.config.random_episodes:
+            return self.action_rng.uniform(-1.0, 1.0, (obs.shape[0], obs.shape[1], self.spec.action_dim)).astype(np.float32)
+        return self._act(obs, "explore")
 
     def _run_due_updates(self) -> None:
         """One round of ``updates_per_round`` steps per multiple of ``update_every_episodes`` passed."""
@@ -487,6 +522,10 @@ class OffPolicyLearner:
         ``delay_unit="update_round"``, in rounds (the actor trains in every ``policy_delay``-th round
         and the targets are soft-updated once at the end of every round, as the public code does).
         """
+        if not is_int_at_least(gradient_steps, 1):
+            raise ValueError(f"gradient_steps={gradient_steps!r} is invalid; allowed: an integer >= 1")
+        if batch_size is not None and not is_int_at_least(batch_size, 1):
+            raise ValueError(f"batch_size={batch_size!r} is invalid; allowed: an integer >= 1 or None (the schedule's)")
         cfg = self.config
         batch_size = cfg.batch_size(self.num_episodes) if batch_size is None else batch_size
         per_round = cfg.delay_unit == "update_round"
@@ -495,7 +534,7 @@ class OffPolicyLearner:
         for _ in range(gradient_steps):
             self.num_gradient_steps += 1
             update_actor = actor_round if per_round else self.num_gradient_steps % cfg.policy_delay == 0
-            batch = self.layout.to_torch(self.replay_buffer.sample(batch_size), self.device)
+            batch = self.layout.sample(self.replay_buffer, batch_size, self.device)
             for name, value in self._gradient_step(batch, update_actor).items():
                 losses.setdefault(name, []).append((self.num_gradient_steps, value))
             if update_actor and not per_round:
@@ -506,22 +545,33 @@ class OffPolicyLearner:
         self._accumulate_losses(losses)
 
     def _accumulate_losses(self, losses: dict[str, list[tuple[int, torch.Tensor]]]) -> None:
-        """Check the round's losses (one sync per round) and add them to the running sums."""
-        first_bad = None
-        stacked = {}
-        for name, items in losses.items():
-            values = torch.stack([value for _, value in items])
-            finite = torch.isfinite(values)
-            if not bool(finite.all()):
-                i = int(torch.nonzero(~finite)[0, 0])
-                if first_bad is None or items[i][0] < first_bad[0]:
-                    first_bad = (items[i][0], name, float(values[i]))
-            stacked[name] = values
-        if first_bad is not None:
-            raise NonFiniteLossError(*first_bad)
+        """Check the round's losses and the networks' parameters (one host sync per round) and add
+        the losses to the running sums."""
+        stacked = {name: torch.stack([value for _, value in items]) for name, items in losses.items()}
+        parameters = self._parameters()
+        checks = [torch.isfinite(values) for values in stacked.values()]
+        checks += [torch.isfinite(data).all().view(1) for data in parameters.values()]
+        if not bool(torch.cat(checks).all()):
+            self._raise_non_finite(losses, stacked, parameters)
         for name, values in stacked.items():
             self._loss_sums[name] = self._loss_sums.get(name, 0.0) + values.sum()
             self._loss_counts[name] = self._loss_counts.get(name, 0) + len(values)
+
+    def _raise_non_finite(self, losses: dict, stacked: dict[str, torch.Tensor], parameters: dict[str, torch.Tensor]) -> None:
+        """Raise ``NonFiniteLossError`` for the earliest non-finite loss, else the first non-finite network."""
+        first_bad = None
+        for name, values in stacked.items():
+            bad = torch.nonzero(~torch.isfinite(values))
+            if len(bad):
+                i = int(bad[0, 0])
+                if first_bad is None or losses[name][i][0] < first_bad[0]:
+                    first_bad = (losses[name][i][0], name, float(values[i]))
+        if first_bad is not None:
+            raise NonFiniteLossError(*first_bad)
+        for name, data in parameters.items():
+            bad = torch.nonzero(~torch.isfinite(data))
+            if len(bad):
+                raise NonFiniteLossError(self.num_gradient_steps, None, float(data[int(bad[0, 0])]), network=name)
 
     def _log_row(self, clock: dict) -> dict[str, float]:
         now = time.perf_counter()
@@ -588,13 +638,12 @@ class OffPolicyLearner:
 
         Without ``env`` the learner can ``predict`` at once; ``learn`` builds the env from the config.
         """
-        path = Path(path)
-        if path.is_dir():
-            latest = ckpt.latest_checkpoint(path)
-            if latest is None:
-                raise FileNotFoundError(f"no checkpoint_*.pt in {path}")
-            path = latest
-        state = ckpt.from_saveable(ckpt.load(path))
+        path = ckpt.resolve(path)
+        return cls._from_state(ckpt.from_saveable(ckpt.load(path)), path, env)
+
+    @classmethod
+    def _from_state(cls, state: dict, path: Path, env=None) -> OffPolicyLearner:
+        """A learner from the checkpoint ``state`` read from ``path``."""
         if state.get("algorithm") != cls.name:
             raise ValueError(f"{path} holds a {state.get('algorithm')!r} learner, not {cls.name!r}")
         learner = cls(cls.config_class.from_dict(state["config"]), env=env, spec=EnvSpec(**state["spec"]))

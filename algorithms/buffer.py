@@ -60,7 +60,7 @@ class ReplayBuffer:
             self._columns.append((start, start + width, tuple(shape)))
             start += width
         self.table = np.zeros((capacity, start), np.float32)
-        for name, view in zip(self.FIELDS, self._views(self.table)):
+        for name, view in zip(self.FIELDS, self.views(self.table)):
             setattr(self, name, view)
         self.rng = np.random.Generator(np.random.PCG64(seed))
         self.pos = 0
@@ -90,13 +90,17 @@ class ReplayBuffer:
 
     def sample(self, batch_size: int) -> ReplayBatch:
         """``batch_size`` rows drawn uniformly (with replacement) from the filled part."""
+        return ReplayBatch(*self.views(self.sample_rows(batch_size)))
+
+    def sample_rows(self, batch_size: int) -> np.ndarray:
+        """As ``sample``, but the rows of the table themselves ``[batch_size, columns]`` (a copy)."""
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
-        idx = self.rng.integers(0, self.size, batch_size)
-        return ReplayBatch(*self._views(self.table[idx]))
+        return self.table[self.rng.integers(0, self.size, batch_size)]
 
-    def _views(self, table: np.ndarray) -> list[np.ndarray]:
-        """The fields of ``table`` (rows of this buffer's layout) as views."""
+    def views(self, table):
+        """The fields of ``table`` (rows of this buffer's layout, numpy or torch) as views, in
+        ``FIELDS`` order: ``obs`` and ``actions`` are the first columns, side by side."""
         return [table[:, a:b].reshape(len(table), *shape) for a, b, shape in self._columns]
 
     def state_dict(self) -> dict:

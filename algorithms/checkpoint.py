@@ -92,6 +92,25 @@ def latest_checkpoint(directory: str | os.PathLike) -> Path | None:
     return found[-1] if found else None
 
 
+def checkpoint_episodes(path: str | os.PathLike) -> int:
+    """The episode count in a ``checkpoint_<episodes>.pt`` name."""
+    match = _PATTERN.match(Path(path).name)
+    if match is None:
+        raise ValueError(f"{path} is not named checkpoint_<episodes>.pt")
+    return int(match.group(1))
+
+
+def resolve(path: str | os.PathLike) -> Path:
+    """``path`` itself if it is a file, the newest checkpoint in it if it is a directory."""
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    latest = latest_checkpoint(path)
+    if latest is None:
+        raise FileNotFoundError(f"no checkpoint_*.pt in {path}")
+    return latest
+
+
 def prune(directory: str | os.PathLike, keep: int) -> None:
     """Delete all but the newest ``keep`` checkpoints."""
     for old in list_checkpoints(directory)[:-keep]:

@@ -61,11 +61,6 @@ class DDPGConfig(OffPolicyConfig):
         check_float(self, "actor_action_l2", 0.0, math.inf)
 
     @classmethod
-    def paper(cls, **overrides: Any):
-        """Paper Table I (the defaults)."""
-        return cls(**overrides)
-
-    @classmethod
     def public_code(cls, **overrides: Any):
         """As the authors' code trains (reference sections 3-4): OU sigma 0.02 with one process per
         tracker (here still per env row), noise decay per 8 episodes, action L2 1e-3, gradient

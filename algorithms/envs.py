@@ -15,11 +15,14 @@ checkpointed mid-episode (see ``algorithms.base``).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+from algorithms.base import check_float, check_int
 
 
 class GymVectorEnv:
@@ -35,11 +38,15 @@ class GymVectorEnv:
         obs_space, act_space = self.envs.single_observation_space, self.envs.single_action_space
         if not isinstance(act_space, spaces.Box) or not isinstance(obs_space, spaces.Box) or len(obs_space.shape) != 1:
             raise ValueError(f"{env_id} needs flat Box observations and Box actions; got {obs_space}, {act_space}")
+        if not (np.isfinite(act_space.low).all() and np.isfinite(act_space.high).all()):
+            raise ValueError(
+                f"{env_id} has action bounds low={act_space.low}, high={act_space.high}; allowed: finite bounds "
+                "(the learners' actions in [-1, 1] are rescaled to them)"
+            )
         self.num_envs = num_envs
         self.num_agents = 1
         self.single_observation_space = spaces.Box(-np.inf, np.inf, obs_space.shape, np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, act_space.shape, np.float32)
-        self.state_space = self.single_observation_space
         self._low = act_space.low.astype(np.float64)
         self._half_range = (act_space.high.astype(np.float64) - self._low) / 2.0
 
@@ -83,9 +90,13 @@ class TargetMatchVectorEnv:
     ):
         self.num_envs, self.num_agents = num_envs, num_agents
         self.episode_length, self.gain, self.terminate_miss = episode_length, gain, terminate_miss
+        check_int(self, "num_envs", 1)
+        check_int(self, "num_agents", 1)
+        check_int(self, "episode_length", 1)
+        check_float(self, "gain", -1.0, 1.0)  # |gain| <= 1: the optimal action gain * c lies in [-1, 1]
+        check_float(self, "terminate_miss", 0.0, math.inf, low_open=True)
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self.state_space = spaces.Box(-np.inf, np.inf, (2 * num_agents,), np.float32)
         self.rngs = [np.random.default_rng(i) for i in range(num_envs)]
         self.targets = np.zeros((num_envs, num_agents), np.float64)
         self.t = np.zeros(num_envs, np.int64)

@@ -2,8 +2,9 @@
 
 Every logged row goes to TensorBoard (``torch.utils.tensorboard.SummaryWriter``, x axis = finished
 env-episodes, as the paper's figures count them) and, identically, as one JSON object per line to
-``<log_dir>/metrics.jsonl``. A row is written every ``log_every_episodes`` episodes and once at the
-end of ``learn()``. The scalar names are fixed:
+``<log_dir>/metrics.jsonl``. A row is written each time the count of finished episodes passes a
+multiple of ``log_every_episodes`` (none when ``learn()`` returns, which writes only a checkpoint).
+The scalar names are fixed:
 
 ==================================  =====================================================================
 name                                meaning
@@ -239,4 +240,6 @@ def _truncate_jsonl(path: Path, max_episodes: int) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "w", encoding="utf-8") as f:
         f.writelines(kept)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)

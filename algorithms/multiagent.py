@@ -15,6 +15,9 @@ with gradient and the other trackers' fresh actions detached (public code, secti
 The learners see ``K`` = number of policies (1 shared, N centralised) as the leading ensemble axis:
 actor tensors are ``[K, batch, ...]``, rewards and flags ``[K, batch]``, critic inputs
 ``[1 or K, batch, features]`` (1 when all K critics see the same input).
+
+Both layouts put a row's observations before its actions in the critic's input, the order of the
+replay table's columns, so the critic input on stored actions is a view of the sampled rows.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from typing import NamedTuple
 
 import torch
 
-from algorithms.buffer import ReplayBatch, ReplayBuffer
+from algorithms.buffer import ReplayBuffer
 
 MULTI_AGENT_MODES = ("shared", "centralised")
 
@@ -35,10 +38,9 @@ class TorchBatch(NamedTuple):
     actor_next_obs: torch.Tensor  # [K, B, obs_dim]
     critic_obs: torch.Tensor  # [B, critic obs features]
     critic_next_obs: torch.Tensor  # [B, critic obs features]
-    actions: torch.Tensor  # [K, B, action_dim], the stored actions
+    critic_input: torch.Tensor  # [1, B, critic_in_dim]: observations and stored actions
     rewards: torch.Tensor  # [K, B]
     terminated: torch.Tensor  # [K, B] float 0/1
-    truncated: torch.Tensor  # [K, B] float 0/1
 
 
 class SharedLayout:
@@ -52,9 +54,6 @@ class SharedLayout:
     def make_buffer(self, capacity: int, seed) -> ReplayBuffer:
         return ReplayBuffer(capacity, (self.obs_dim,), (self.action_dim,), (), seed=seed)
 
-    def rows_per_step(self, num_envs: int) -> int:
-        return num_envs * self.num_agents
-
     def store(self, buffer: ReplayBuffer, obs, actions, rewards, next_obs, terminated, truncated) -> None:
         """Env arrays ``[B, N, ...]`` become ``B * N`` rows."""
         rows = obs.shape[0] * self.num_agents
@@ -67,11 +66,12 @@ class SharedLayout:
             truncated.reshape(rows),
         )
 
-    def to_torch(self, batch: ReplayBatch, device: torch.device) -> TorchBatch:
-        obs, actions, rewards, next_obs, terminated, truncated = _to_torch(batch, device)
+    def sample(self, buffer: ReplayBuffer, batch_size: int, device: torch.device) -> TorchBatch:
+        """A batch of ``batch_size`` tracker-transitions on ``device``."""
+        rows, (obs, _, rewards, next_obs, terminated, _) = _sample(buffer, batch_size, device)
         return TorchBatch(
             obs.unsqueeze(0), next_obs.unsqueeze(0), obs, next_obs,
-            actions.unsqueeze(0), rewards.unsqueeze(0), terminated.unsqueeze(0), truncated.unsqueeze(0),
+            rows[:, : self.critic_in_dim].unsqueeze(0), rewards.unsqueeze(0), terminated.unsqueeze(0),
         )
 
     def critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -94,29 +94,27 @@ class SharedLayout:
 class CentralisedLayout:
     """MADDPG: K = N actors on own observations, N critics on the joint observation and action."""
 
-    def __init__(self, num_agents: int, obs_dim: int, action_dim: int):
+    def __init__(self, num_agents: int, obs_dim: int, action_dim: int, device: torch.device):
         self.num_agents, self.obs_dim, self.action_dim = num_agents, obs_dim, action_dim
         self.num_policies = num_agents
         self.critic_in_dim = num_agents * (obs_dim + action_dim)
         # own[i, j] = 1 where tracker j's action in critic i's input carries gradient (j == i)
-        self._own = torch.eye(num_agents).view(num_agents, 1, num_agents, 1)
+        self._own = torch.eye(num_agents, device=device).view(num_agents, 1, num_agents, 1)
+        self._others = 1.0 - self._own
 
     def make_buffer(self, capacity: int, seed) -> ReplayBuffer:
         n = self.num_agents
         return ReplayBuffer(capacity, (n, self.obs_dim), (n, self.action_dim), (n,), seed=seed)
 
-    def rows_per_step(self, num_envs: int) -> int:
-        return num_envs
-
     def store(self, buffer: ReplayBuffer, obs, actions, rewards, next_obs, terminated, truncated) -> None:
         buffer.add(obs, actions, rewards, next_obs, terminated, truncated)
 
-    def to_torch(self, batch: ReplayBatch, device: torch.device) -> TorchBatch:
-        obs, actions, rewards, next_obs, terminated, truncated = _to_torch(batch, device)
-        size = obs.shape[0]
+    def sample(self, buffer: ReplayBuffer, batch_size: int, device: torch.device) -> TorchBatch:
+        """A batch of ``batch_size`` joint transitions on ``device``."""
+        rows, (obs, _, rewards, next_obs, terminated, _) = _sample(buffer, batch_size, device)
         return TorchBatch(
-            obs.transpose(0, 1), next_obs.transpose(0, 1), obs.reshape(size, -1), next_obs.reshape(size, -1),
-            actions.transpose(0, 1), rewards.T, terminated.T, truncated.T,
+            obs.transpose(0, 1), next_obs.transpose(0, 1), obs.reshape(batch_size, -1), next_obs.reshape(batch_size, -1),
+            rows[:, : self.critic_in_dim].unsqueeze(0), rewards.T, terminated.T,
         )
 
     def critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -127,9 +125,8 @@ class CentralisedLayout:
     def actor_critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``[N, B, N*obs + N*act]``: critic i sees every tracker's fresh action, only its own with gradient."""
         n, size = self.num_agents, critic_obs.shape[0]
-        own = self._own.to(actions.device)
         fresh = actions.transpose(0, 1).unsqueeze(0)  # [1, B, N, act]
-        mixed = own * fresh + (1.0 - own) * fresh.detach()  # [N, B, N, act]
+        mixed = self._own * fresh + self._others * fresh.detach()  # [N, B, N, act]
         return torch.cat((critic_obs.expand(n, -1, -1), mixed.reshape(n, size, -1)), dim=-1)
 
     def policy_obs(self, obs):
@@ -141,15 +138,17 @@ class CentralisedLayout:
         return actions.swapaxes(0, 1)
 
 
-def _to_torch(batch: ReplayBatch, device: torch.device) -> list[torch.Tensor]:
-    """The batch's fields as tensors (views of the sampled rows on CPU)."""
-    tensors = [torch.from_numpy(x) for x in batch]
-    return tensors if device.type == "cpu" else [t.to(device) for t in tensors]
+def _sample(buffer: ReplayBuffer, batch_size: int, device: torch.device) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """Sampled rows as one tensor on ``device`` (a single transfer) and the buffer's fields as views of it."""
+    rows = torch.from_numpy(buffer.sample_rows(batch_size))
+    if device.type != "cpu":
+        rows = rows.to(device)
+    return rows, buffer.views(rows)
 
 
-def make_layout(mode: str, num_agents: int, obs_dim: int, action_dim: int):
+def make_layout(mode: str, num_agents: int, obs_dim: int, action_dim: int, device: torch.device | str = "cpu"):
     if mode == "shared":
         return SharedLayout(num_agents, obs_dim, action_dim)
     if mode == "centralised":
-        return CentralisedLayout(num_agents, obs_dim, action_dim)
+        return CentralisedLayout(num_agents, obs_dim, action_dim, torch.device(device))
     raise ValueError(f"unknown multi_agent mode {mode!r}; allowed: {', '.join(MULTI_AGENT_MODES)}")

@@ -34,7 +34,7 @@ class FlatAdam:
         self.step_count = 0
 
     def zero_grad(self) -> None:
-        self.params.grad.zero_()
+        self.params.zero_grad()
 
     def step(self) -> None:
         """One Adam update from the gradients accumulated in ``params.grad``."""

@@ -93,6 +93,9 @@ class SAC(OffPolicyLearner):
     def _networks(self):
         return {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target}
 
+    def _parameters(self):
+        return {**super()._parameters(), "log_alpha": self.log_alpha.data}
+
     def _optimizers(self):
         optimizers = {"actor": self.actor_optim, "critic": self.critic_optim}
         if self.alpha_optim is not None:

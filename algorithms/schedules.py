@@ -43,8 +43,11 @@ class BatchSizeSchedule:
         if not isinstance(self.every_episodes, int) or self.every_episodes < 1:
             raise ValueError(f"batch_size.every_episodes must be an integer >= 1, got {self.every_episodes!r}")
         low = 1.0 if self.growth == "multiply" else 0.0
-        if not self.factor >= low:
-            raise ValueError(f"batch_size.factor must be >= {low} for growth={self.growth!r}, got {self.factor!r}")
+        numeric = isinstance(self.factor, (int, float)) and not isinstance(self.factor, bool)
+        if not (numeric and math.isfinite(self.factor) and self.factor >= low):
+            raise ValueError(
+                f"batch_size.factor must be a finite number >= {low} for growth={self.growth!r}, got {self.factor!r}"
+            )
 
     @classmethod
     def constant(cls, batch_size: int) -> BatchSizeSchedule:
@@ -60,6 +63,10 @@ class BatchSizeSchedule:
         if isinstance(value, int):
             return cls.constant(value)
         if isinstance(value, dict):
+            known = [f.name for f in dataclasses.fields(cls)]
+            unknown = sorted(set(value) - set(known))
+            if unknown:
+                raise ValueError(f"batch_size has unknown field(s) {unknown}; allowed: {known}")
             return cls(**value)
         raise ValueError(f"batch_size must be an int, a dict or a BatchSizeSchedule, got {value!r}")
 

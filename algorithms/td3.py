@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from algorithms.base import check_float
-from algorithms.ddpg import DDPG, PUBLIC_CODE_COMMON, DDPGConfig
+from algorithms.ddpg import DDPG, DDPGConfig
 
 
 @dataclass(frozen=True)
@@ -44,16 +44,9 @@ class TD3Config(DDPGConfig):
     @classmethod
     def public_code(cls, **overrides: Any):
         """The authors' TD3 (reference section 4.3): no target smoothing, delay in rounds of updates,
-        OU sigma 0.02, noise decay per 8 episodes, action L2 1e-3, gradient clipping 0.5."""
-        values = {
-            **PUBLIC_CODE_COMMON,
-            "target_policy_noise": 0.0,
-            "noise_type": "ou",
-            "ou_sigma": 0.02,
-            "noise_decay_every_episodes": 8,
-            "actor_action_l2": 1e-3,
-        }
-        return cls(**{**values, **overrides})
+        OU sigma 0.02, noise decay per 8 episodes, action L2 1e-3, gradient clipping 0.5 (DDPG's
+        ``public_code`` plus ``target_policy_noise=0``)."""
+        return super().public_code(**{"target_policy_noise": 0.0, **overrides})
 
 
 class TD3(DDPG):

@@ -9,6 +9,7 @@ exits with status 2; set ``ROSTRACK_DEBUG=1`` to get the traceback instead.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -37,6 +38,17 @@ def _info(message: str) -> None:
 
 
 # --------------------------------------------------------------------------- parsing helpers
+def seed_arg(text: str) -> int:
+    """argparse type of a --seed: an integer in [0, 2**32 - 1] (what numpy's seeding takes)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer in [0, 2**32 - 1]") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer in [0, 2**32 - 1]")
+    return value
+
+
 def parse_seeds(text: str) -> list[int]:
     """``"1..5"`` -> [1, 2, 3, 4, 5]; ``"1,3,7"``; ``"4"``; mixes like ``"1..3,10"``."""
     seeds: list[int] = []
@@ -60,7 +72,7 @@ def parse_seeds(text: str) -> list[int]:
 def _eval_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=None, help="evaluation episodes (default: [eval] episodes, 100)")
     p.add_argument("--steps", type=int, default=None, help="steps per episode (default: [eval] steps, 200)")
-    p.add_argument("--seed", type=int, default=None, help="first evaluation seed; episode i uses seed + i (default: [eval] seed)")
+    p.add_argument("--seed", type=seed_arg, default=None, help="first evaluation seed; episode i uses seed + i (default: [eval] seed)")
     p.add_argument("--config", default=None, help="run config whose [env]/[eval] to evaluate on (default: the policy's training config, else test2b)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value (TOML syntax), repeatable")
     p.add_argument("--bootstrap-reps", type=int, default=None, help="bootstrap replicates for the CIs (default: [eval] bootstrap_reps)")
@@ -77,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    p = sub.add_parser("train", help="train one run; writes runs/<name>/", description="Train one run from a TOML config. Writes runs/<name>/: config.toml (resolved), metrics.csv, TensorBoard events (tb/), checkpoints/, eval/ (final evaluation), provenance.json.")
+    p = sub.add_parser("train", help="train one run; writes runs/<name>/", description="Train one run from a TOML config. Writes runs/<name>/: config.toml (resolved), metrics.jsonl, TensorBoard events, checkpoints/, eval/ (final evaluation), provenance.json.")
     p.add_argument("config", help="a TOML file, or a shipped config name (see `rostrack configs`)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value (TOML syntax), e.g. run.episodes=50; repeatable")
     p.add_argument("--out-dir", default=None, help="parent folder of the run folder (default: [run] out_dir, 'runs')")
@@ -109,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="write an episode as GIF/MP4 (headless)", description="Render one episode of a policy from the env's rgb_array frames.")
     p.add_argument("policy", help=POLICY_HELP)
     p.add_argument("--out", required=True, help="output file, .gif (or .mp4 with imageio-ffmpeg)")
-    p.add_argument("--seed", type=int, default=0, help="env seed of the episode")
+    p.add_argument("--seed", type=seed_arg, default=0, help="env seed of the episode")
     p.add_argument("--steps", type=int, default=200, help="steps (the video stops earlier at a termination)")
     p.add_argument("--fps", type=float, default=10.0)
     p.add_argument("--size", type=int, default=None, help="frame size in pixels (env render_size_px)")
@@ -137,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=float, default=5.0, help="bench learn: minutes of training between evaluations (default 5)")
     p.add_argument("--episodes", type=int, default=100, help="bench learn: evaluation episodes (default 100)")
     p.add_argument("--learner", choices=("ours", "sb3", "both"), default="ours", help="bench learn: our learner (default), Stable-Baselines3's SAC on the Gymnasium face for the same budget (bench extra), or both")
+    p.add_argument("--save-dir", default=None, help="bench learn: keep the policy of every row in this folder")
     p.add_argument("--quick", action="store_true", help="short timings, small batches (for a smoke test)")
     p.add_argument("--no-learners", action="store_true", help="skip the learner table")
     p.add_argument("--out", default=None, help="also write the tables to this markdown file")
@@ -156,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     psub = p.add_subparsers(dest="figure", metavar="FIGURE", parser_class=_Parser)
     psub.required = True
     q = psub.add_parser("training", help="training curves: rolling reward mean/SD and estimate error (Figs. 2, 3)")
-    q.add_argument("runs", nargs="+", help="run folders (with metrics.csv)")
+    q.add_argument("runs", nargs="+", help="run folders (with metrics.jsonl)")
     q.add_argument("--group", action="append", default=[], metavar="TITLE=RUN1,RUN2", help="one panel column per group (default: all runs in one)")
     q.add_argument("--reward-window", type=int, default=None)
     q.add_argument("--error-window", type=int, default=None)
@@ -164,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_plot_training)
     q = psub.add_parser("trajectories", help="one episode per policy with the estimates (Fig. 4)")
     q.add_argument("policies", nargs="+", help=POLICY_HELP)
-    q.add_argument("--seed", type=int, default=1_000_000)
+    q.add_argument("--seed", type=seed_arg, default=1_000_000)
     q.add_argument("--steps", type=int, default=200)
     q.add_argument("--config", default=None)
     q.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
@@ -180,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_plot_loop_radius)
     q = psub.add_parser("depth", help="trajectories of agents trained at different depths, each on its own env (Fig. 6)")
     q.add_argument("policies", nargs="+", help="e.g. saca-test2b-15m saca-depth200")
-    q.add_argument("--seed", type=int, default=1_000_000)
+    q.add_argument("--seed", type=seed_arg, default=1_000_000)
     q.add_argument("--steps", type=int, default=200)
     q.add_argument("--out", required=True, help="output stem")
     q.set_defaults(func=cmd_plot_depth)
@@ -339,10 +352,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from experiments import learning_bench
         from experiments.config import load_config
 
-        if args.minutes <= 0 or args.eval_every <= 0 or args.episodes < 1:
-            raise UserError("--minutes and --eval-every must be > 0 and --episodes >= 1")
+        if not (0 < args.minutes < math.inf and 0 < args.eval_every < math.inf) or args.episodes < 1:
+            raise UserError("--minutes and --eval-every must be finite numbers > 0 and --episodes an integer >= 1")
         cfg = load_config(args.config, overrides=args.set)
-        text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes, learners=args.learner)
+        text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes, learners=args.learner, save_dir=args.save_dir)
     else:
         text = bench.run_bench(quick=args.quick, learners=not args.no_learners)
         print(text)  # bench learn prints its rows as they are measured
@@ -371,6 +384,8 @@ def cmd_plot_training(args: argparse.Namespace) -> int:
     windows = []
     for folder in args.runs:
         name, data, cfg = training.read_metrics(folder)
+        if name in runs:
+            raise UserError(f"two run folders are named {name!r}; plot training keys runs by folder name")
         runs[name] = data
         windows.append(cfg.run if cfg is not None else None)
     groups = None

@@ -100,8 +100,12 @@ def compare(
     if reference is None:
         reference = ev.baseline
     reference = reference or None  # False or "": no reference
-    if reference and reference not in [s.name for s in specs]:
-        specs.append(resolve_policy(reference))
+    if reference:
+        # A run folder or checkpoint is named by its run name once resolved.
+        reference_spec = resolve_policy(reference)
+        reference = reference_spec.name
+        if reference not in [s.name for s in specs]:
+            specs.append(reference_spec)
     results = run_protocol(specs, run_cfg.env, episodes, steps, seed, ev.batch_size, record, progress)
     summary = summarize(results, reference=reference, reps=reps, confidence=ev.confidence)
     summary["env"] = run_cfg.env.to_dict()

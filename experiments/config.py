@@ -124,13 +124,6 @@ class EvalSection:
     batch_size: int = _spec("int", 1024, low=1, high=1_000_000)  # envs stepped together
 
 
-SECTION_CLASSES = {"run": RunSection, "eval": EvalSection}
-
-
-def section_keys(cls: type) -> list[str]:
-    return [f.name for f in dataclasses.fields(cls)]
-
-
 # --------------------------------------------------------------------------- the config
 @dataclass(frozen=True)
 class RunConfig:

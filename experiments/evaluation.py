@@ -219,10 +219,11 @@ def summarize(
         }
         for label, (first, last) in windows.items():
             w = metrics.window(res.errors, first, last)
+            per_step = metrics.per_step_stats(w)
             win: dict[str, Any] = {
                 "iqm_m": metrics.iqm_ci(w, reps=reps, confidence=confidence, seed=bootstrap_seed).as_dict(),
-                "mean_of_step_iqm_m": float(np.mean(metrics.per_step_stats(w)["iqm"])),
-                "sd_m": float(np.mean(metrics.per_step_stats(w)["sd"])),
+                "mean_of_step_iqm_m": float(np.mean(per_step["iqm"])),
+                "sd_m": float(np.mean(per_step["sd"])),
             }
             if ref is not None and res is not ref:
                 wr = metrics.window(ref.errors, first, last)

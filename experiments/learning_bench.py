@@ -2,30 +2,52 @@
 
 Trains one run config (the ``fast`` profile by default) with its fixed seed and, every
 ``eval_every_s`` seconds of *training* wall time (evaluation time is not counted), evaluates the
-current deterministic policy with the paper's protocol on paired initial states. The predefined
-path is evaluated once on the same states, in the same process. Each row gives the transient IQM
-error (steps 3-75) and the steady-state IQM error (steps 126-200), their change against the
-predefined path, and the probability of improvement on the transient window with its 95%
-bootstrap interval.
+current deterministic policy with the paper's protocol on paired initial states. Each row gives
+the transient IQM error (steps 3-75) and the steady-state IQM error (steps 126-200), their change
+against two yardsticks evaluated once on the same states in the same process, and the probability
+of improvement on the transient window with its 95% bootstrap interval:
 
-``--learner sb3`` (or ``both``) trains Stable-Baselines3's SAC for the same wall-time budget on the single-tracker
-Gymnasium face of the same env (``rostrack_mpe.gym_env``), with the same network sizes, and
-reports it the same way.
+* ``predefined``: ``PredefinedPath``, our circle guidance round the LS estimate (the issue's
+  yardstick);
+* ``reference-orbit``: ``ReferenceOrbit``, the public code's ``circle_path`` heuristic, which is
+  what the paper's "predefined path" curves were flown with (reference-code-behaviour.md 5.5).
+
+The table also carries an oracle row: ``TrueTargetCircle`` flies the predefined circle round the
+*true* target from the first step (it reads the world state, so it is an instrument, not a
+policy). How far it gets below the predefined path shows how much a perfect approach to the
+predefined circle is worth; it is not a strict bound (another path shape could do better).
+
+``--learner sb3`` (or ``both``) trains Stable-Baselines3's SAC for the same wall-time budget on the
+single-tracker Gymnasium face of the same env (``rostrack_mpe.gym_env``), with the same network
+sizes, and reports it the same way. ``save_dir`` keeps the policy of every row
+(``<learner>-<minutes>min``), so a row can be evaluated again later.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
 from experiments import metrics
-from experiments.evaluation import DEFAULT_EVAL_SEED, evaluate_policy
+from experiments.evaluation import DEFAULT_EVAL_SEED, EvaluationResult, evaluate_policy
+from experiments.paths import make_dir
 
 TRANSIENT = (3, 75)
 STEADY = (126, 200)
+YARDSTICKS = ("predefined", "reference-orbit")
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One policy against one yardstick on the paired states."""
+
+    transient_change: float  # IQM(policy) / IQM(yardstick) - 1 over steps 3-75; -0.17 = 17% lower
+    steady_change: float  # the same over steps 126-200
+    poi: metrics.Interval  # P(error < yardstick error) over the transient window
 
 
 @dataclass(frozen=True)
@@ -35,48 +57,65 @@ class CurvePoint:
     episodes: int
     transient_iqm_m: float
     steady_iqm_m: float
-    transient_change: float  # relative to the predefined path, e.g. -0.17 = 17% lower
-    steady_change: float
-    poi: metrics.Interval  # P(error < predefined error) over the transient window
+    against: dict[str, Comparison]  # keyed by YARDSTICKS
 
 
-class _Reference:
-    """The predefined path's errors on the evaluation states, computed once."""
+def _compare(errors: np.ndarray, reference: np.ndarray) -> Comparison:
+    transient, ref_transient = metrics.window(errors, *TRANSIENT), metrics.window(reference, *TRANSIENT)
+    steady, ref_steady = metrics.window(errors, *STEADY), metrics.window(reference, *STEADY)
+    return Comparison(
+        transient_change=metrics.relative_change(transient, ref_transient),
+        steady_change=metrics.relative_change(steady, ref_steady),
+        poi=metrics.poi_ci(transient, ref_transient, reps=1000, seed=0),
+    )
+
+
+class _Yardsticks:
+    """The baselines' errors on the evaluation states, computed once."""
 
     def __init__(self, env_config: Any, episodes: int, seed: int):
-        from rostrack_mpe.policies import PredefinedPath
+        from experiments.studies import TrueTargetCircle
+        from rostrack_mpe.policies import PredefinedPath, ReferenceOrbit
 
         self.env_config, self.episodes, self.seed = env_config, episodes, seed
-        self.result = evaluate_policy(PredefinedPath(env_config), env_config, episodes=episodes, seed=seed)
+        predefined = PredefinedPath(env_config)
+        policies = {
+            "predefined": predefined,
+            "reference-orbit": ReferenceOrbit(env_config),
+            "true-target circle (oracle)": TrueTargetCircle(env_config, predefined.radius_km),
+        }
+        self.results: dict[str, EvaluationResult] = {
+            name: evaluate_policy(policy, env_config, episodes=episodes, seed=seed) for name, policy in policies.items()
+        }
 
     def point(self, name: str, policy: Callable, wall_s: float, episodes: int) -> CurvePoint:
         result = evaluate_policy(policy, self.env_config, episodes=self.episodes, seed=self.seed)
-        ref = self.result.errors
-        transient = metrics.window(result.errors, *TRANSIENT)
-        steady = metrics.window(result.errors, *STEADY)
-        ref_transient = metrics.window(ref, *TRANSIENT)
-        ref_steady = metrics.window(ref, *STEADY)
+        return self._point(name, result.errors, wall_s, episodes)
+
+    def _point(self, name: str, errors: np.ndarray, wall_s: float, episodes: int) -> CurvePoint:
         return CurvePoint(
             learner=name,
             train_wall_s=wall_s,
             episodes=episodes,
-            transient_iqm_m=float(metrics.iqm(transient)),
-            steady_iqm_m=float(metrics.iqm(steady)),
-            transient_change=float(metrics.iqm(transient) / metrics.iqm(ref_transient) - 1.0),
-            steady_change=float(metrics.iqm(steady) / metrics.iqm(ref_steady) - 1.0),
-            poi=metrics.poi_ci(transient, ref_transient, reps=1000, seed=0),
+            transient_iqm_m=float(metrics.iqm(metrics.window(errors, *TRANSIENT))),
+            steady_iqm_m=float(metrics.iqm(metrics.window(errors, *STEADY))),
+            against={y: _compare(errors, self.results[y].errors) for y in YARDSTICKS},
         )
 
-    def baseline_row(self) -> str:
-        errors = self.result.errors
-        return (
-            f"| predefined path | - | - | {metrics.iqm(metrics.window(errors, *TRANSIENT)):.3f} | | "
-            f"{metrics.iqm(metrics.window(errors, *STEADY)):.3f} | | |"
-        )
+    def baseline_rows(self) -> list[str]:
+        return [format_point(self._point(name, r.errors, float("nan"), 0)) for name, r in self.results.items()]
 
 
-def ours(cfg: Any, budget_s: float, eval_every_s: float, reference: _Reference, report: Callable[[CurvePoint], None]) -> list[CurvePoint]:
+def _row_name(learner: str, wall_s: float) -> str:
+    return f"{learner.split()[0].lower()}-{wall_s / 60:.0f}min"
+
+
+def ours(
+    cfg: Any, budget_s: float, eval_every_s: float, yardsticks: _Yardsticks, report: Callable[[CurvePoint], None],
+    save_dir: Path | None = None,
+) -> list[CurvePoint]:
     """Train ``cfg`` (a RunConfig) in chunks, evaluating at every ``eval_every_s`` of training time."""
+    from experiments.policies import LearnedPolicy
     from experiments.training import build_learner
 
     learner = build_learner(cfg)
@@ -88,21 +127,26 @@ def ours(cfg: Any, budget_s: float, eval_every_s: float, reference: _Reference, 
         learner.learn(learner.num_episodes + chunk)
         trained += time.perf_counter() - start
         if trained >= next_eval or trained >= budget_s:
-            point = reference.point(name, lambda obs: learner.predict(obs, deterministic=True), trained, learner.num_episodes)
+            point = yardsticks.point(name, LearnedPolicy(learner, name, cfg.env.obs_dim), trained, learner.num_episodes)
+            if save_dir is not None:
+                learner.save(save_dir / f"{_row_name(name, trained)}.pt", include_replay_buffer=False)
             points.append(point)
             report(point)
             next_eval += eval_every_s
     return points
 
 
-def sb3_sac(train_config: Any, seed: int, budget_s: float, eval_every_s: float, reference: _Reference, report: Callable[[CurvePoint], None]) -> list[CurvePoint]:
+def sb3_sac(
+    train_config: Any, seed: int, budget_s: float, eval_every_s: float, yardsticks: _Yardsticks,
+    report: Callable[[CurvePoint], None], save_dir: Path | None = None,
+) -> list[CurvePoint]:
     """SB3's SAC (auto alpha, net_arch [64, 32], its default hyperparameters) on the Gymnasium face
     of the run's env (``train_config``, the same reward as ours)."""
     try:
         from stable_baselines3 import SAC
         from stable_baselines3.common.env_util import make_vec_env
     except ImportError as exc:
-        raise RuntimeError("--sb3 needs stable-baselines3: pip install -e '.[bench]'") from exc
+        raise RuntimeError("--learner sb3 needs stable-baselines3: pip install -e '.[bench]'") from exc
     import torch
 
     from rostrack_mpe.gym_env import TrackingGymEnv
@@ -124,7 +168,9 @@ def sb3_sac(train_config: Any, seed: int, budget_s: float, eval_every_s: float, 
         steps += chunk
         if trained >= next_eval or trained >= budget_s:
             episodes = steps // train_config.max_cycles  # approximate: episodes can end early
-            point = reference.point("SB3 SAC", policy, trained, episodes)
+            point = yardsticks.point("SB3 SAC", policy, trained, episodes)
+            if save_dir is not None:
+                model.save(save_dir / f"{_row_name('SB3', trained)}.zip")
             points.append(point)
             report(point)
             next_eval += eval_every_s
@@ -132,36 +178,51 @@ def sb3_sac(train_config: Any, seed: int, budget_s: float, eval_every_s: float, 
 
 
 HEADER = (
-    "| learner | train wall time | episodes | transient IQM (m) | vs predefined | steady IQM (m) | vs predefined | "
-    "P(improvement), transient [95% CI] |\n|---|---:|---:|---:|---:|---:|---:|---|"
+    "| learner | train wall time | episodes | transient IQM (m) | vs predefined | PoI vs predefined [95% CI] | "
+    "vs reference orbit | PoI vs reference orbit [95% CI] | steady IQM (m) | vs predefined | vs reference orbit |\n"
+    "|---|---:|---:|---:|---:|---|---:|---|---:|---:|---:|"
 )
 
 
 def format_point(p: CurvePoint) -> str:
+    wall = "-" if np.isnan(p.train_wall_s) else f"{p.train_wall_s / 60:.1f} min"
+    episodes = str(p.episodes) if p.episodes else "-"
+    pre, orbit = p.against["predefined"], p.against["reference-orbit"]
+
+    def change(value: float) -> str:
+        return f"{100 * value:+.1f}%" if abs(value) > 1e-12 else "0"
+
+    def poi(c: Comparison) -> str:
+        return c.poi.format("{:.2f}")
+
     return (
-        f"| {p.learner} | {p.train_wall_s / 60:.1f} min | {p.episodes} | {p.transient_iqm_m:.3f} | "
-        f"{100 * p.transient_change:+.1f}% | {p.steady_iqm_m:.3f} | {100 * p.steady_change:+.1f}% | "
-        f"{p.poi.format('{:.2f}')} |"
+        f"| {p.learner} | {wall} | {episodes} | {p.transient_iqm_m:.3f} | {change(pre.transient_change)} | {poi(pre)} | "
+        f"{change(orbit.transient_change)} | {poi(orbit)} | {p.steady_iqm_m:.3f} | {change(pre.steady_change)} | "
+        f"{change(orbit.steady_change)} |"
     )
 
 
-def run(cfg: Any, minutes: float, eval_every_min: float, episodes: int = 100, learners: str = "ours", seed: int = DEFAULT_EVAL_SEED) -> str:
+def run(
+    cfg: Any, minutes: float, eval_every_min: float, episodes: int = 100, learners: str = "ours",
+    seed: int = DEFAULT_EVAL_SEED, save_dir: str | Path | None = None,
+) -> str:
     """Print the table row by row as it is measured and return it as markdown."""
     from rostrack_mpe import TrackingConfig
 
+    if save_dir is not None:
+        save_dir = make_dir(save_dir, "--save-dir folder")
     # Errors are evaluated on the physics of the run's env; the reward (shaping) plays no part.
     env_config = TrackingConfig.from_dict({**cfg.env.to_dict(), "error_shaping": 0.0})
-    reference = _Reference(env_config, episodes, seed)
-    lines = [HEADER, reference.baseline_row()]
-    print(HEADER, flush=True)
-    print(lines[-1], flush=True)
+    yardsticks = _Yardsticks(env_config, episodes, seed)
+    lines = [HEADER, *yardsticks.baseline_rows()]
+    print("\n".join(lines), flush=True)
 
     def report(point: CurvePoint) -> None:
         lines.append(format_point(point))
         print(lines[-1], flush=True)
 
     if learners in ("ours", "both"):
-        ours(cfg, minutes * 60.0, eval_every_min * 60.0, reference, report)
+        ours(cfg, minutes * 60.0, eval_every_min * 60.0, yardsticks, report, save_dir)
     if learners in ("sb3", "both"):
-        sb3_sac(cfg.env, cfg.run.seed, minutes * 60.0, eval_every_min * 60.0, reference, report)
+        sb3_sac(cfg.env, cfg.run.seed, minutes * 60.0, eval_every_min * 60.0, yardsticks, report, save_dir)
     return "\n".join(lines) + "\n"

@@ -49,22 +49,6 @@ def save(fig: Any, stem: str | Path) -> list[str]:
     return files
 
 
-def rolling(x: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """Trailing rolling mean and SD (window shrinks at the start)."""
-    x = np.asarray(x, dtype=np.float64)
-    if x.size == 0:
-        return x, x
-    window = max(1, min(int(window), x.size))
-    c1 = np.cumsum(np.insert(x, 0, 0.0))
-    c2 = np.cumsum(np.insert(x * x, 0, 0.0))
-    idx = np.arange(1, x.size + 1)
-    lo = np.maximum(0, idx - window)
-    n = idx - lo
-    mean = (c1[idx] - c1[lo]) / n
-    var = np.maximum((c2[idx] - c2[lo]) / n - mean * mean, 0.0)
-    return mean, np.sqrt(var)
-
-
 # --------------------------------------------------------------------------- Figs. 2 and 3
 def training_curves(
     runs: Mapping[str, Mapping[str, np.ndarray]],
@@ -75,10 +59,9 @@ def training_curves(
 ) -> list[str]:
     """Rolling reward (mean and SD band) and rolling estimate error per episode.
 
-    ``runs[name]`` holds ``episode`` and either ``reward_mean``/``reward_std``/``error_m`` already
-    windowed (the learner's ``metrics.jsonl`` rows, see ``training.read_metrics``) or raw per-episode
-    ``reward`` and ``error_m`` (rolled here with the given windows). ``groups`` maps a panel title
-    (e.g. "Test 2b") to run names; default one panel.
+    ``runs[name]`` holds ``episode``, ``reward_mean``, ``reward_std`` and ``error_m``, already
+    windowed by the learner's logger (``training.read_metrics``); the windows only label the axes.
+    ``groups`` maps a panel title (e.g. "Test 2b") to run names; default one panel.
     """
     groups = dict(groups) if groups else {"": list(runs)}
     cols = len(groups)
@@ -88,12 +71,8 @@ def training_curves(
         for i, name in enumerate(names):
             data = runs[name]
             ep = np.asarray(data["episode"])
-            if "reward_mean" in data:  # already windowed by the learner's logger
-                mean, sd = np.asarray(data["reward_mean"]), np.asarray(data["reward_std"])
-                err_mean = np.asarray(data["error_m"])
-            else:
-                mean, sd = rolling(data["reward"], reward_window)
-                err_mean, _ = rolling(data["error_m"], error_window)
+            mean, sd = np.asarray(data["reward_mean"]), np.asarray(data["reward_std"])
+            err_mean = np.asarray(data["error_m"])
             colour = _colour(name, i)
             ax_r.plot(ep, mean, color=colour, label=name, lw=1.2)
             ax_r.fill_between(ep, mean - sd, mean + sd, color=colour, alpha=0.18, lw=0)

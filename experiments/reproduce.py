@@ -172,6 +172,7 @@ def reproduce(
     base = [resolve_policy("predefined"), resolve_policy("reference-orbit")]
     res15 = run_protocol([saca15, sacc15, *base], env15, episodes, 200, seed, record=True, progress=progress)
     sum15 = summarize(res15, reference="predefined", reps=reps)
+    sum15_orbit = summarize(res15, reference="reference-orbit", reps=reps)
     # 2. 200 m
     env200 = saca200.env_config
     moved = resolve_policy(sources[SHIPPED[0].name])
@@ -179,6 +180,7 @@ def reproduce(
     res200 = run_protocol([saca200, moved, resolve_policy("predefined")], env200, episodes, 200, seed, record=True, progress=progress)
     sum200 = summarize(res200, reference="predefined", reps=reps)
     report["test2b_15m"] = sum15
+    report["test2b_15m_vs_reference_orbit"] = sum15_orbit
     report["depth_200m"] = sum200
     report["env_differences"] = {s.name: env_differences(s, env15) for s in (saca15, sacc15)}
     for res in res15:
@@ -234,10 +236,10 @@ def reproduce(
     )
     figs["errors_200m"] = plots.error_per_step({r.name: r.errors for r in res200}, figures / "fig7b_error_per_step_200m", title=f"200 m depth: {episodes} paired episodes")
     report["figures"] = figs
-    report["claims"] = claims(sum15, sum200, shapes, study)
+    report["claims"] = claims(sum15, sum15_orbit, sum200, shapes, study)
     report["wall_s"] = time.perf_counter() - start
     reporting.write_json(out / "summary.json", report)
-    text = render_report(report, out, labels, res15, res200, study)
+    text = render_report(report, out, labels, study)
     (out / "report.md").write_text(text, encoding="utf-8")
     progress(f"wrote {out / 'report.md'} in {report['wall_s']:.0f} s")
     return text
@@ -248,39 +250,51 @@ def _win(summary: dict, policy: str, window: str, key: str) -> dict | None:
     return summary["policies"].get(policy, {}).get("windows", {}).get(window, {}).get(key)
 
 
-def claims(sum15: dict, sum200: dict, shapes: dict, study: Any) -> list[dict[str, str]]:
-    saca, sacc, saca200 = (s.name for s in SHIPPED)
+def _fmt(d: dict | None, pct: bool = False) -> str:
+    if not d:
+        return "n/a"
+    f = (lambda v: f"{100 * v:+.1f}%") if pct else (lambda v: f"{v:.2f}")
+    return f"{f(d['value'])} [{f(d['low'])}, {f(d['high'])}]"
+
+
+def _early_change_verdict(rel: dict | None) -> str:
+    if not rel:
+        return "n/a"
+    if rel["high"] < 0:
+        if rel["low"] <= PAPER["early_relative_change"] <= rel["high"]:
+            return "reproduces (-17% inside our CI)"
+        return f"reproduces the direction (lower); paper -17%, ours {100 * rel['value']:+.1f}%"
+    if rel["low"] > 0:
+        return f"does not reproduce: SAC(a) is {100 * rel['value']:+.1f}% against the paper's -17%"
+    return "inconclusive: CI spans 0 (paper -17%)"
+
+
+def _poi_verdict(poi: dict | None) -> str:
+    if not poi:
+        return "n/a"
+    if poi["low"] <= PAPER["early_poi"] <= poi["high"]:
+        return "reproduces (0.61 inside our CI)"
+    if poi["low"] > 0.5:
+        return f"SAC(a) better (PoI > 0.5) but {poi['value']:.2f} vs 0.61"
+    return f"does not reproduce: PoI {poi['value']:.2f} (0.61 in the paper)"
+
+
+def claims(sum15: dict, sum15_orbit: dict, sum200: dict, shapes: dict, study: Any) -> list[dict[str, str]]:
+    """The paper's claims with our measurements. The early-episode claims are checked against our
+    predefined path (``sum15``) and against the public code's controller that flew the paper's
+    predefined-path curves (``sum15_orbit``, reference ``reference-orbit``)."""
+    saca, _, saca200 = (s.name for s in SHIPPED)
     out = []
-
-    def fmt(d: dict | None, pct: bool = False) -> str:
-        if not d:
-            return "n/a"
-        f = (lambda v: f"{100 * v:+.1f}%") if pct else (lambda v: f"{v:.2f}")
-        return f"{f(d['value'])} [{f(d['low'])}, {f(d['high'])}]"
-
-    for window in ("steps 1-75", "steps 3-75"):
-        rel = _win(sum15, saca, window, "relative_change")
-        verdict = "n/a"
-        if rel:
-            if rel["high"] < 0:
-                verdict = f"reproduces the direction (lower); paper -17%, ours {100 * rel['value']:+.1f}%"
-                if rel["low"] <= PAPER["early_relative_change"] <= rel["high"]:
-                    verdict = "reproduces (-17% inside our CI)"
-            elif rel["low"] > 0:
-                verdict = f"does not reproduce: SAC(a) is {100 * rel['value']:+.1f}% against the paper's -17%"
-            else:
-                verdict = f"inconclusive: CI spans 0 (paper -17%)"
-        out.append({"claim": f"SAC(a) IQM error early in the episode is 17% lower than the predefined path ({window})", "paper": "-17%", "measured": fmt(rel, pct=True), "verdict": verdict})
-        poi = _win(sum15, saca, window, "probability_of_improvement")
-        verdict = "n/a"
-        if poi:
-            if poi["low"] <= PAPER["early_poi"] <= poi["high"]:
-                verdict = "reproduces (0.61 inside our CI)"
-            elif poi["low"] > 0.5:
-                verdict = f"SAC(a) better (PoI > 0.5) but {poi['value']:.2f} vs 0.61"
-            else:
-                verdict = f"does not reproduce: PoI {poi['value']:.2f} (0.61 in the paper)"
-        out.append({"claim": f"probability of improvement of SAC(a) over the predefined path is 0.61 ({window})", "paper": "0.61", "measured": fmt(poi), "verdict": verdict})
+    yardsticks = (
+        ("the predefined path", sum15, ("steps 1-75", "steps 3-75")),
+        ("the public code's predefined-path controller (reference-orbit)", sum15_orbit, ("steps 3-75",)),
+    )
+    for yardstick, summary, windows in yardsticks:
+        for window in windows:
+            rel = _win(summary, saca, window, "relative_change")
+            out.append({"claim": f"SAC(a) IQM error early in the episode is 17% lower than {yardstick} ({window})", "paper": "-17%", "measured": _fmt(rel, pct=True), "verdict": _early_change_verdict(rel)})
+            poi = _win(summary, saca, window, "probability_of_improvement")
+            out.append({"claim": f"probability of improvement of SAC(a) over {yardstick} is 0.61 ({window})", "paper": "0.61", "measured": _fmt(poi), "verdict": _poi_verdict(poi)})
     rel = _win(sum15, saca, "steps 126-200", "relative_change")
     verdict = "n/a"
     if rel:
@@ -289,7 +303,7 @@ def claims(sum15: dict, sum200: dict, shapes: dict, study: Any) -> list[dict[str
             if abs(rel["value"]) <= 0.25
             else f"does not reproduce: {100 * rel['value']:+.1f}% against the predefined path"
         )
-    out.append({"claim": "steady state (steps 126-200): SAC(a) similar to the predefined path", "paper": "similar", "measured": fmt(rel, pct=True), "verdict": verdict})
+    out.append({"claim": "steady state (steps 126-200): SAC(a) similar to the predefined path", "paper": "similar", "measured": _fmt(rel, pct=True), "verdict": verdict})
     r15 = shapes.get(f"{saca} at 15 m", {}).get("radius_m")
     r200 = shapes.get(f"{saca200} at 200 m", {}).get("radius_m")
     if r15 is not None and r200 is not None:
@@ -304,7 +318,7 @@ def claims(sum15: dict, sum200: dict, shapes: dict, study: Any) -> list[dict[str
     steady = _win(sum200, saca200, "steps 126-200", "iqm_m")
     if steady:
         ok = steady["value"] < PAPER["depth_error_threshold_m"]
-        out.append({"claim": "the 200 m SAC(a) keeps the error below 0.16 m (section V-C)", "paper": "< 0.16 m", "measured": f"IQM {fmt(steady)} m (steps 126-200)", "verdict": "reproduces" if ok else f"does not reproduce: {steady['value']:.2f} m"})
+        out.append({"claim": "the 200 m SAC(a) keeps the error below 0.16 m (section V-C)", "paper": "< 0.16 m", "measured": f"IQM {_fmt(steady)} m (steps 126-200)", "verdict": "reproduces" if ok else f"does not reproduce: {steady['value']:.2f} m"})
     b30, b300 = study.best_radius_m(30), study.best_radius_m(300)
     big30 = study.iqm_m[study.windows.index(30), -1] > 2 * study.iqm_m[study.windows.index(30)].min()
     out.append({
@@ -316,7 +330,7 @@ def claims(sum15: dict, sum200: dict, shapes: dict, study: Any) -> list[dict[str
     return out
 
 
-def render_report(report: dict, out: Path, labels: dict, res15, res200, study) -> str:
+def render_report(report: dict, out: Path, labels: dict, study: Any) -> str:
     from experiments import reporting
 
     lines = [

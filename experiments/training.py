@@ -118,11 +118,6 @@ def learner_config(cfg: RunConfig) -> Any:
         raise ConfigError(f"{source}: [algo] {exc}") from None
 
 
-def validate(cfg: RunConfig) -> Any:
-    """Check the [algo] table against the learner (imports torch)."""
-    return learner_config(cfg)
-
-
 def make_env(cfg: RunConfig, num_envs: int | None = None) -> Any:
     from rostrack_mpe import tracking_v0
 
@@ -159,17 +154,6 @@ def _algorithm_of(checkpoint: Path) -> str:
         return str(ckpt.load(checkpoint)["algorithm"])
     except Exception as exc:
         raise UserError(f"checkpoint {checkpoint} is corrupt or unreadable ({type(exc).__name__})") from None
-
-
-class _LearnerPolicy:
-    def __init__(self, learner: Any, name: str):
-        self.learner, self.name = learner, name
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return np.asarray(self.learner.predict(obs, deterministic=True), dtype=np.float64)
-
-    def reset(self, mask: Any = None) -> None:
-        pass
 
 
 # --------------------------------------------------------------------------- a run
@@ -263,11 +247,11 @@ def final_evaluation(cfg: RunConfig, learner: Any, eval_dir: Path, progress: Cal
     """The protocol on the trained learner and the [eval] baseline; writes eval/."""
     from experiments import reporting
     from experiments.evaluation import evaluate_policy, save_result, summarize
-    from experiments.policies import baseline
+    from experiments.policies import LearnedPolicy, baseline
 
     ev = cfg.eval
     eval_dir.mkdir(parents=True, exist_ok=True)
-    policy = _LearnerPolicy(learner, cfg.run.name)
+    policy = LearnedPolicy(learner, cfg.run.name, cfg.env.obs_dim)
     results = [
         evaluate_policy(policy, cfg.env, episodes=ev.episodes, steps=ev.steps, seed=ev.seed, batch_size=ev.batch_size, name=cfg.run.name),
         evaluate_policy(baseline(ev.baseline, cfg.env), cfg.env, episodes=ev.episodes, steps=ev.steps, seed=ev.seed, batch_size=ev.batch_size, name=ev.baseline),
@@ -285,8 +269,9 @@ def final_evaluation(cfg: RunConfig, learner: Any, eval_dir: Path, progress: Cal
 
 
 def _periodic_eval(cfg: RunConfig, eval_dir: Path) -> Callable:
-    from experiments.evaluation import evaluate_policy
     from experiments import metrics
+    from experiments.evaluation import evaluate_policy
+    from experiments.policies import LearnedPolicy
 
     state = {"next": cfg.run.eval_every}
     eval_dir.mkdir(parents=True, exist_ok=True)
@@ -296,7 +281,7 @@ def _periodic_eval(cfg: RunConfig, eval_dir: Path) -> Callable:
         if episodes < state["next"]:
             return None
         state["next"] = (episodes // cfg.run.eval_every + 1) * cfg.run.eval_every
-        res = evaluate_policy(_LearnerPolicy(learner, cfg.run.name), cfg.env, episodes=cfg.run.eval_episodes, steps=cfg.eval.steps, seed=cfg.eval.seed)
+        res = evaluate_policy(LearnedPolicy(learner, cfg.run.name, cfg.env.obs_dim), cfg.env, episodes=cfg.run.eval_episodes, steps=cfg.eval.steps, seed=cfg.eval.seed)
         out = {"episodes": episodes}
         for label, (a, b) in {"steps 1-75": (1, 75), "steps 126-200": (126, 200)}.items():
             if b <= res.steps:
@@ -310,7 +295,8 @@ def _periodic_eval(cfg: RunConfig, eval_dir: Path) -> Callable:
 
 
 def read_metrics(folder: str | Path) -> tuple[str, dict[str, np.ndarray], RunConfig | None]:
-    """Training curves of a run folder: episode, reward_mean/std, error_m (rolling, as logged)."""
+    """Training curves of a run folder, keyed by the folder's name: episode, reward_mean/std,
+    error_m (rolling, as logged)."""
     folder = Path(folder)
     path = folder / "metrics.jsonl"
     if not path.is_file():
@@ -341,8 +327,7 @@ def read_metrics(folder: str | Path) -> tuple[str, dict[str, np.ndarray], RunCon
             cfg = load_config(folder / "config.toml")
         except ConfigError:
             cfg = None
-    name = cfg.run.name if cfg is not None else folder.name
-    return name, data, cfg
+    return folder.name, data, cfg
 
 
 def _previous_wall(run_dir: Path) -> float:

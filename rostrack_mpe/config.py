@@ -17,6 +17,7 @@ TARGET_MOTIONS = ("static", "constant_velocity", "random_heading", "levy")
 RANGE_NOISE_MODELS = ("gaussian", "uniform")
 REWARD_FORMS = ("paper", "reference")
 OBSERVATION_LAYOUTS = ("paper", "reference")
+RENDER_MODES = ("human", "rgb_array")  # of the PettingZoo and Gymnasium faces (rendering.py)
 
 # Error thresholds e_th of the paper's reward tests (section V-B), in metres.
 REWARD_PRESETS: dict[str, dict[str, Any]] = {
@@ -133,13 +134,12 @@ class TrackingConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TrackingConfig:
         """Build from a mapping, rejecting keys that are not fields (a typo is an error)."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown TrackingConfig field(s) {unknown}; allowed: {sorted(known)}")
+        _check_known(values)
         return cls(**values)
 
     def replace(self, **changes: Any) -> TrackingConfig:
+        """A validated copy with ``changes``; an unknown field is an error, as in ``from_dict``."""
+        _check_known(changes)
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -162,6 +162,13 @@ class TrackingConfig:
         if self.observation_layout == "paper":
             return 4 + 2 * m + 2 * (n - 1) + m
         return 4 + 2 * m + 2 * (n - 1) + m + m + 2
+
+
+def _check_known(values: dict[str, Any]) -> None:
+    known = {f.name for f in dataclasses.fields(TrackingConfig)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown TrackingConfig field(s) {unknown}; allowed: {sorted(known)}")
 
 
 def _fail(name: str, value: Any, allowed: str) -> None:

@@ -30,7 +30,6 @@ _MOTION_CODES = {
     "random_heading": _kernels.MOTION_RANDOM_HEADING,
     "levy": _kernels.MOTION_LEVY,
 }
-MISSING_RANGE = _kernels.MISSING_RANGE
 OTHER_TRACKER_MIN_DISTANCE_KM = 0.3
 LEVY_BETA = 1.9  # Levy exponent of the public code's Mantegna walk (reference section 1.6)
 LEVY_MAX_STEP = 5.0  # clip of the Mantegna step, in units of the target's speed times dt
@@ -48,7 +47,7 @@ class WorldState:
     target_speed: np.ndarray  # [B, M] displacement length per step for the random walks
     depth_km: np.ndarray  # [B, M]
     in_range_origin: np.ndarray  # [B, N, 2] last position within max range (reference layout)
-    ranges: np.ndarray  # [B, N, M] planar ranges of the last measurement, MISSING_RANGE if none
+    ranges: np.ndarray  # [B, N, M] planar ranges of the last measurement, _kernels.MISSING_RANGE if none
     step_count: np.ndarray  # [B] steps since reset
     shaping_potential: np.ndarray  # [B] potential of the reward shaping (scenario.py), 0 if unused
 
@@ -154,8 +153,10 @@ class TrackingWorld:
         s = self.state
         # Paper setup (public code reset_world): tracker 0 uniform in the area, each target
         # 40 m..1 km from it at a uniform bearing. Trackers 1..N-1 start around target 0 at
-        # OTHER_TRACKER_MIN_DISTANCE_KM..1 km, on bearings spread evenly from tracker 0's, so none
-        # begins beyond d_max of the shared estimate or within a collision radius of another.
+        # OTHER_TRACKER_MIN_DISTANCE_KM..1 km, on bearings spread evenly from tracker 0's (adjacent
+        # ones at least 0.5/N turn apart), so every tracker starts within init_max_distance_km of
+        # target 0. Two of them can start as close as 2 * 0.3 km * sin(pi / 2N): more than the
+        # default collision radius (80 m) only for N <= 11; nothing else keeps trackers apart.
         pos = pos.reshape(len(rows), n, 2)
         tracker_pos = np.empty((len(rows), n, 2))
         tracker_pos[:, 0, :] = (2.0 * pos[:, 0, :] - 1.0) * cfg.init_area_km

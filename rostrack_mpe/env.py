@@ -14,10 +14,8 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from rostrack_mpe.config import TrackingConfig
-from rostrack_mpe.vector import TrackingVectorEnv
-
-RENDER_MODES = ("human", "rgb_array")
+from rostrack_mpe.config import RENDER_MODES, TrackingConfig
+from rostrack_mpe.vector import TrackingVectorEnv, check_seed, resolve_config
 
 
 class TrackingParallelEnv(ParallelEnv):
@@ -33,8 +31,7 @@ class TrackingParallelEnv(ParallelEnv):
     def __init__(self, config: TrackingConfig | None = None, render_mode: str | None = None, **overrides: Any):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode={render_mode!r} is invalid; allowed: None, {', '.join(RENDER_MODES)}")
-        config = config or TrackingConfig()
-        self.config = config.replace(**overrides) if overrides else config
+        self.config = resolve_config(config, overrides)
         self.render_mode = render_mode
         self._batch = TrackingVectorEnv(1, self.config, autoreset=False)
         self.possible_agents = [f"tracker_{i}" for i in range(self.config.num_trackers)]
@@ -60,7 +57,7 @@ class TrackingParallelEnv(ParallelEnv):
     # --- episodes
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
-            self.np_random, self.np_random_seed = seeding.np_random(seed)
+            self.np_random, self.np_random_seed = seeding.np_random(check_seed(seed))
         self._batch.use_generators([self.np_random])
         obs, info = self._batch.reset()
         self.agents = list(self.possible_agents)
@@ -82,6 +79,8 @@ class TrackingParallelEnv(ParallelEnv):
             value = np.asarray(actions[agent], dtype=np.float64)
             if value.size != 1:
                 raise ValueError(f"action of {agent} has shape {value.shape}; expected (1,)")
+            if not np.isfinite(value).all():
+                raise ValueError(f"action of {agent} contains NaN or inf; allowed: a finite number (clipped to [-1, 1])")
             batch[0, i] = value.reshape(())
         obs, reward, terminated, truncated, info = self._batch.step_envs(self._batch.validate_actions(batch))
         observations = self._per_agent_obs(obs)

@@ -55,9 +55,9 @@ class BatchedLeastSquares:
         return self.window or 0
 
     def num_points(self, sel=slice(None)) -> np.ndarray:
-        """Points currently in the LS window, per (env, target)."""
+        """Points currently in the LS window, per (env, target) (a new array)."""
         total = self.total_points[sel]
-        return total if self.window is None else np.minimum(total, self.window)
+        return total.copy() if self.window is None else np.minimum(total, self.window)
 
     def reset_rows(self, rows: np.ndarray, origin: np.ndarray) -> None:
         """Forget everything for the envs in ``rows``; ``origin`` is [len(rows), 2] km."""

@@ -4,7 +4,8 @@
     env = gymnasium.make("rostrack/Tracking-v0", depth_m=15.0)
 
 It wraps the PettingZoo ``TrackingParallelEnv`` (itself a batch of one), so the physics is the
-same object as everywhere else; it only unwraps the one tracker's dicts.
+same object as everywhere else; it only unwraps the one tracker's dicts. ``np_random`` is the
+wrapped env's generator, the one every random draw of the episode comes from.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium
+import numpy as np
 
 from rostrack_mpe.config import TrackingConfig
 from rostrack_mpe.env import TrackingParallelEnv
@@ -35,8 +37,23 @@ class TrackingGymEnv(gymnasium.Env):
         self.observation_space = self._env.observation_space(self._agent)
         self.action_space = self._env.action_space(self._agent)
 
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The generator that drives the episode (the PettingZoo env's); one set here is used from
+        the next ``reset()``."""
+        return self._env.np_random
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        self._env.np_random, self._env.np_random_seed = value, -1  # -1: seed unknown (as Gymnasium)
+
+    _np_random = np_random  # the attribute Gymnasium's env checker reads
+
+    @property
+    def np_random_seed(self) -> int:
+        return self._env.np_random_seed
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
         obs, infos = self._env.reset(seed=seed, options=options)
         return obs[self._agent], infos[self._agent]
 

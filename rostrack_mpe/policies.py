@@ -327,7 +327,7 @@ class ReferenceOrbit(_Policy):
     * orbit: ``0.4 (theta + 0.7) direction - (1 - alpha_r)`` with ``theta`` the angle between the
       heading and the bearing (arccos of the unit vectors' dot product, [0, pi]) and
       ``alpha_r = 64.181 r^-0.872`` (r in metres; 1.065 at 110 m);
-    * ``k < 2`` (the first call): -1.
+    * ``k < 2`` (the first call), or no estimate of the followed target yet: -1.
 
     ``reset(mask)`` sets ``k = 0`` and ``direction = -1`` (the public code's ``k == 1`` reset)
     for those rows; call it after ``env.reset()`` and, with auto-reset, for the rows where
@@ -336,8 +336,9 @@ class ReferenceOrbit(_Policy):
     not clip; our env clips anyway, so the clip only makes the returned action honest); (2) it
     runs on every env and tracker (the public code handles one); (3) while the followed target
     has no estimate (slot exactly zero) the orbit branch would divide by zero (NaN in the public
-    code), so that case takes the approach branch with ``beta = atan2(0, 0) = 0``, which is what
-    the public code computes during its first steps.
+    code), so that case returns -1 (the tightest turn, so the first LS points are not collinear);
+    ``k`` still counts and, while ``k < 4``, the direction is still set from ``beta = 0``.
+    A ``reset`` mask of another batch size drops the state (the next call starts fresh).
     """
 
     def __init__(self, config: TrackingConfig, radius_m: float = REFERENCE_ORBIT_RADIUS_M, target: int | str = "nearest"):
@@ -358,12 +359,14 @@ class ReferenceOrbit(_Policy):
             return
         mask = np.asarray(mask, dtype=bool)
         b, n = self.step_count.shape
-        if b == 0:
-            return  # no state yet: the first call starts fresh
-        if mask.shape == (b,):
+        if mask.ndim not in (1, 2) or mask.shape[1:] not in ((), (n,)):
+            raise ValueError(f"reset mask has shape {mask.shape}; expected (B,) or (B, {n})")
+        if mask.shape[0] != b:
+            self.step_count = np.zeros((0, n), dtype=np.int64)  # another batch: the next call starts fresh
+            self.direction = np.zeros((0, n))
+            return
+        if mask.ndim == 1:
             mask = np.broadcast_to(mask[:, None], (b, n))
-        if mask.shape != (b, n):
-            raise ValueError(f"reset mask has shape {mask.shape}; expected ({b},) or ({b}, {n})")
         self.step_count[mask] = 0
         self.direction[mask] = -1.0
 

@@ -35,9 +35,7 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402  (after the prompt switch)
 
-from rostrack_mpe.config import TrackingConfig  # noqa: E402
-
-RENDER_MODES = ("human", "rgb_array")
+from rostrack_mpe.config import RENDER_MODES, TrackingConfig  # noqa: E402
 
 VIEW_HALF_WIDTH_KM = 2.0  # default camera: [-2, 2]^2 km, holds d_max = 1.5 km around any start
 VIEW_CENTRE_KM = (0.0, 0.0)

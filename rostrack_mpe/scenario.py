@@ -43,16 +43,20 @@ class TrackingScenario:
         )  # fmt: skip
         return out
 
-    def estimate_error_km(self, world: TrackingWorld) -> np.ndarray:
-        """||q_hat - q|| per target [B, M]; before an estimate, q_hat is tracker 0's position."""
-        error = np.empty((world.num_envs, self.config.num_targets))
-        _kernels.estimate_errors(world.estimator.estimate, world.state.target_pos, error)
+    def estimate_error_km(self, world: TrackingWorld, rows: np.ndarray | None = None) -> np.ndarray:
+        """||q_hat - q|| per target [B, M] (or [len(rows), M] of ``rows``); before an estimate, q_hat
+        is tracker 0's position."""
+        estimate, target = world.estimator.estimate, world.state.target_pos
+        if rows is not None:
+            estimate, target = estimate[rows], target[rows]
+        error = np.empty(estimate.shape[:2])
+        _kernels.estimate_errors(estimate, target, error)
         return error
 
     def reset_rows(self, world: TrackingWorld, rows: np.ndarray) -> None:
         """Start the scenario's own per-env state (the shaping potential) for new episodes."""
         if self.config.error_shaping > 0.0:
-            world.state.shaping_potential[rows] = self._potential(self.estimate_error_km(world)[rows])
+            world.state.shaping_potential[rows] = self._potential(self.estimate_error_km(world, rows))
 
     def _potential(self, error_km: np.ndarray) -> np.ndarray:
         floor = self.config.shaping_error_floor_m / 1000.0
@@ -95,7 +99,7 @@ class TrackingScenario:
             "estimate": est.estimate.copy(),  # [B, M, 2] km
             "target": world.state.target_pos.copy(),  # [B, M, 2] km
             "error_m": 1000.0 * error,  # [B, M]
-            "num_points": est.num_points().copy(),  # [B, M]
+            "num_points": est.num_points(),  # [B, M]
             "has_estimate": est.has_estimate.copy(),  # [B, M]
             "degenerate": est.degenerate.copy(),  # [B, M]
             "range_km": world.state.ranges.copy(),  # [B, N, M], -1 where missing

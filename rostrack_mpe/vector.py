@@ -9,7 +9,8 @@ reset inside ``step``: the returned observation is the first of its new episode,
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -34,6 +35,31 @@ def state_space(config: TrackingConfig) -> spaces.Box:
     return spaces.Box(-np.inf, np.inf, (config.num_trackers * config.obs_dim,), np.float32)
 
 
+def resolve_config(config: TrackingConfig | None, overrides: dict[str, Any]) -> TrackingConfig:
+    """``config`` (default ``TrackingConfig()``) with the keyword ``overrides`` applied."""
+    if config is None:
+        config = TrackingConfig()
+    elif not isinstance(config, TrackingConfig):
+        raise ValueError(
+            f"config={type(config).__name__} is invalid; allowed: None or a TrackingConfig "
+            "(TrackingConfig.from_dict builds one from a dict)"
+        )
+    return config.replace(**overrides) if overrides else config
+
+
+def _is_seed(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 0
+
+
+def check_seed(seed: Any) -> int | None:
+    """``seed`` as a plain int, or None; a ValueError unless it is None or an integer >= 0."""
+    if seed is None:
+        return None
+    if not _is_seed(seed):
+        raise ValueError(f"seed={seed!r} is invalid; allowed: None or an integer >= 0")
+    return int(seed)
+
+
 class TrackingVectorEnv:
     """B independent tracking envs stepped together, with per-env auto-reset."""
 
@@ -44,8 +70,7 @@ class TrackingVectorEnv:
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r} is invalid; allowed: an integer >= 1")
-        config = config or TrackingConfig()
-        self.config = config.replace(**overrides) if overrides else config
+        self.config = resolve_config(config, overrides)
         self.num_envs = num_envs
         self.num_agents = self.config.num_trackers
         self.autoreset = autoreset
@@ -55,7 +80,6 @@ class TrackingVectorEnv:
         self.single_action_space = action_space()
         self.state_space = state_space(self.config)
         self._action_shape = (num_envs, self.num_agents, 1)
-        self._all_rows = np.arange(num_envs)
         self._seeded = False
         self._obs: np.ndarray | None = None
 
@@ -64,21 +88,29 @@ class TrackingVectorEnv:
         """Reset every env; an int seed gives row i the seed ``seed + i``, a list one seed per row."""
         if seed is not None or not self._seeded:
             self.seed(seed)
-        self.world.reset_rows(self._all_rows)
-        self.scenario.reset_rows(self.world, self._all_rows)
+        self.world.reset_rows(self.world.all_rows)
+        self.scenario.reset_rows(self.world, self.world.all_rows)
         self._obs = self.scenario.observe(self.world)
         return self._obs, self.scenario.info(self.world, self.scenario.estimate_error_km(self.world))
 
     def seed(self, seed: int | Sequence[int] | None) -> None:
         """Give each row a fresh generator (``gymnasium.utils.seeding.np_random``)."""
-        if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, (int, np.integer)):
-            seeds = [int(seed) + i for i in range(self.num_envs)]
+        b = self.num_envs
+        if seed is None or _is_seed(seed):
+            seeds = [None if seed is None else int(seed) + i for i in range(b)]
         else:
-            seeds = [int(s) for s in seed]
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"seed has {len(seeds)} entries; allowed: one per env ({self.num_envs})")
+            entries = seed.tolist() if isinstance(seed, np.ndarray) else seed
+            if (
+                isinstance(entries, (str, bytes))
+                or not isinstance(entries, Sequence)
+                or len(entries) != b
+                or not all(s is None or _is_seed(s) for s in entries)
+            ):
+                raise ValueError(
+                    f"seed={seed!r} is invalid; allowed: None, an integer >= 0 (row i gets seed + i), "
+                    f"or a sequence of {b} of those (one per env)"
+                )
+            seeds = [None if s is None else int(s) for s in entries]
         self.use_generators([seeding.np_random(s)[0] for s in seeds])
 
     def use_generators(self, rngs: list[np.random.Generator]) -> None:
@@ -142,28 +174,49 @@ class TrackingVectorEnv:
         return self._obs.reshape(self.num_envs, -1)
 
     # --- checkpointing: the whole simulation state, generators included
-    def get_state(self) -> dict[str, Any]:
+    def _state_arrays(self) -> dict[str, dict[str, np.ndarray]]:
+        """The live arrays that ``get_state`` copies, by group."""
         world = self.world
         est = world.estimator
         return {
-            "world": {k: v.copy() for k, v in world.state.arrays().items()},
+            "world": world.state.arrays(),
+            "tape": {k: v for k, v in vars(world.tape).items() if isinstance(v, np.ndarray)},
+            "estimator": {k: v for k, v in vars(est).items() if isinstance(v, np.ndarray) and not k.startswith("_")},
+        }
+
+    def get_state(self) -> dict[str, Any]:
+        world = self.world
+        return {
+            **{group: {k: v.copy() for k, v in arrays.items()} for group, arrays in self._state_arrays().items()},
             "depth_km_sq": world._depth_km_sq.copy(),
-            "tape": {k: v.copy() for k, v in vars(world.tape).items() if isinstance(v, np.ndarray)},
-            "estimator": {k: v.copy() for k, v in vars(est).items() if isinstance(v, np.ndarray) and not k.startswith("_")},
             "rngs": [rng.bit_generator.state for rng in world.rngs],
             "obs": None if self._obs is None else self._obs.copy(),
             "seeded": self._seeded,
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a ``get_state()`` of an env with the same config and ``num_envs`` (shapes checked first)."""
         world = self.world
-        for key, value in state["world"].items():
-            getattr(world.state, key)[...] = value
+        groups = self._state_arrays()
+        sizes = f"(num_envs={self.num_envs}, N={self.num_agents}, M={self.config.num_targets})"
+        checks = [(f"state[{g!r}][{k!r}]", state[g].get(k), v.shape) for g, arrays in groups.items() for k, v in arrays.items()]
+        checks.append(("state['depth_km_sq']", state["depth_km_sq"], world._depth_km_sq.shape))
+        if state["obs"] is not None:
+            checks.append(("state['obs']", state["obs"], (self.num_envs, self.num_agents, self.config.obs_dim)))
+        for name, value, shape in checks:
+            if value is None or np.shape(value) != shape:
+                got = "is missing" if value is None else f"has shape {np.shape(value)}"
+                raise ValueError(f"{name} {got}; expected shape {shape} {sizes}")
+        for group, arrays in groups.items():
+            unknown = sorted(set(state[group]) - set(arrays))
+            if unknown:
+                raise ValueError(f"state[{group!r}] has unknown key(s) {unknown}; allowed: {sorted(arrays)}")
+        if len(state["rngs"]) != self.num_envs:
+            raise ValueError(f"state['rngs'] has {len(state['rngs'])} generators; expected one per env {sizes}")
+        for group, arrays in groups.items():
+            for key, live in arrays.items():
+                live[...] = state[group][key]
         world._depth_km_sq[...] = state["depth_km_sq"]
-        for key, value in state["tape"].items():
-            getattr(world.tape, key)[...] = value
-        for key, value in state["estimator"].items():
-            getattr(world.estimator, key)[...] = value
         rngs = []
         for saved in state["rngs"]:
             rng = np.random.Generator(getattr(np.random, saved["bit_generator"])())

@@ -18,6 +18,7 @@ SB3 rows are skipped.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import statistics
@@ -134,14 +135,14 @@ def _env_factory(args):
     if args.env == "tracking":
         from rostrack_mpe import tracking_v0
 
-        return lambda: tracking_v0.vector_env(num_envs=8), "tracking", {}
+        return lambda: tracking_v0.vector_env(num_envs=8)
     from algorithms import GymVectorEnv
 
-    return lambda: GymVectorEnv(args.env, 8), args.env, {}
+    return lambda: GymVectorEnv(args.env, 8)
 
 
 def bench_loop(args) -> list[dict]:
-    make_env, env_id, kwargs = _env_factory(args)
+    make_env = _env_factory(args)
     env = make_env()
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -153,7 +154,7 @@ def bench_loop(args) -> list[dict]:
     results = [{"loop": "env alone, random actions", "sps": steps / (time.perf_counter() - start)}]
     for name, cls, factory in (("DDPG", DDPG, DDPGConfig), ("TD3", TD3, TD3Config), ("SAC(a)", SAC, SACConfig.paper_auto)):
         for phase, random_episodes in (("random-action phase", 10**9), ("policy phase", 0)):
-            config = factory(env_id=env_id, env_kwargs=kwargs, random_episodes=random_episodes, log_every_episodes=10**9, torch_threads=None)
+            config = factory(random_episodes=random_episodes, log_every_episodes=10**9, torch_threads=None)
             learner = cls(config, make_env())
             learner.learn(64)  # warm-up: fills a batch, first updates
             start, env_steps, updates = time.perf_counter(), learner.num_env_steps, learner.num_gradient_steps
@@ -170,17 +171,44 @@ def bench_loop(args) -> list[dict]:
     return results
 
 
+def _int_in(low: int, high: int | None = None):
+    """An argparse type: an integer in [low, high] (no upper bound if None)."""
+    allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is invalid; allowed: {allowed}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"{value} is invalid; allowed: {allowed}")
+        return value
+
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid; allowed: a finite number > 0")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--batches", type=int, nargs="+", default=[32, 256, 2048])
-    parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads for all learners")
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--seconds-per-run", type=float, default=0.5, help="rough length of one timed run")
-    parser.add_argument("--obs-dim", type=int, default=7, help="7: the paper's observation for 1 tracker, 1 target")
+    parser.add_argument("--batches", type=_int_in(1, BUFFER_ROWS), nargs="+", default=[32, 256, 2048])
+    parser.add_argument("--threads", type=_int_in(1), default=1, help="torch.set_num_threads for all learners")
+    parser.add_argument("--repeats", type=_int_in(1), default=5)
+    parser.add_argument("--seconds-per-run", type=_positive_float, default=0.5, help="rough length of one timed run")
+    parser.add_argument("--obs-dim", type=_int_in(1), default=7, help="7: the paper's observation for 1 tracker, 1 target")
     parser.add_argument("--skip-sb3", action="store_true")
     parser.add_argument("--skip-loop", action="store_true")
     parser.add_argument("--env", default="tracking", help="'tracking' or a Gymnasium id for the whole-loop run")
-    parser.add_argument("--loop-episodes", type=int, default=2400)
+    parser.add_argument("--loop-episodes", type=_int_in(1), default=2400)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 

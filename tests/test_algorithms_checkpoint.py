@@ -175,6 +175,22 @@ def test_resume_rejects_a_different_config(tmp_path):
         TD3(TD3Config(**SMALL), _env()).learn(160, checkpoint_dir=tmp_path, resume=True)
 
 
+def test_fresh_run_refuses_a_folder_with_a_longer_runs_checkpoints(tmp_path):
+    first = SAC(SACConfig(**SMALL), _env()).learn(80, checkpoint_dir=tmp_path)
+    before = ckpt.list_checkpoints(tmp_path)
+    with pytest.raises(ValueError, match=rf"another run's checkpoints \(up to episode {first.num_episodes}\).*resume=True"):
+        SAC(SACConfig(**SMALL), _env()).learn(40, checkpoint_dir=tmp_path)
+    assert ckpt.list_checkpoints(tmp_path) == before
+    first.learn(160, checkpoint_dir=tmp_path)  # the same learner continuing in process is fine
+    assert _episodes(ckpt.latest_checkpoint(tmp_path)) == first.num_episodes >= 160
+    assert algorithms.load_learner(tmp_path).num_episodes == first.num_episodes
+
+
+def test_resume_needs_a_checkpoint_dir():
+    with pytest.raises(ValueError, match="resume=True needs a checkpoint_dir"):
+        SAC(SACConfig(**SMALL), _env()).learn(40, resume=True)
+
+
 def test_resume_without_checkpoint_starts_fresh(tmp_path):
     a = SAC(SACConfig(**SMALL), _env()).learn(80, checkpoint_dir=tmp_path / "empty", resume=True)
     b = SAC(SACConfig(**SMALL), _env()).learn(80)
@@ -211,6 +227,15 @@ def test_nan_loss_stops_training_and_leaves_the_last_checkpoint_intact(tmp_path)
     assert all(torch.isfinite(t).all() for t in state["networks"].values())
     assert state["counters"]["num_gradient_steps"] < err.step
     SAC.load(saved[0]).predict(np.zeros(2, np.float32))
+
+
+def test_non_finite_parameters_with_finite_losses_stop_training():
+    """An inf gradient on a round's last step makes the actor NaN while every loss was finite."""
+    learner = SAC(SACConfig(**SMALL), _env()).learn(40)
+    learner.actor.flat.params[0].register_hook(lambda grad: torch.full_like(grad, float("inf")))
+    with pytest.raises(NonFiniteLossError, match="a parameter of actor is nan") as info:
+        learner.train(1, 32)
+    assert (info.value.network, info.value.loss_name, info.value.step) == ("actor", None, learner.num_gradient_steps)
 
 
 def test_refuses_to_checkpoint_non_finite_parameters_and_keeps_the_old_file(tmp_path):

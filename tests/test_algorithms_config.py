@@ -1,5 +1,7 @@
 """Invalid hyperparameters fail at construction, before any training (algorithms.*Config)."""
 
+import gymnasium as gym
+import numpy as np
 import pytest
 
 from algorithms import (
@@ -8,12 +10,22 @@ from algorithms import (
     TD3,
     DDPGConfig,
     EnvSpec,
+    GymVectorEnv,
     SACConfig,
     TargetMatchVectorEnv,
     TD3Config,
     config_class,
     make_learner,
 )
+
+
+class UnboundedActions(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+
+
+if "rostrack-test/UnboundedActions-v0" not in gym.registry:
+    gym.register("rostrack-test/UnboundedActions-v0", entry_point=UnboundedActions)
 
 
 @pytest.mark.parametrize(
@@ -32,6 +44,8 @@ from algorithms import (
         ("multi_agent", "maddpg", "'shared', 'centralised'"),
         ("delay_unit", "epoch", "'gradient_step', 'update_round'"),
         ("actor_hidden_sizes", (64, 0), "integers >= 1"),
+        ("actor_hidden_sizes", 64, "integers >= 1"),
+        ("critic_hidden_sizes", "64", "integers >= 1"),
         ("max_grad_norm", 0.0, r"\(0\.0, inf\]"),
     ],
 )
@@ -88,6 +102,8 @@ def test_registry_and_presets():
     assert (SACConfig.paper_auto().alpha, SACConfig.paper_auto().autotune_alpha) == (0.05, True)
     public = TD3Config.public_code()
     assert (public.target_policy_noise, public.delay_unit, public.policy_delay) == (0.0, "update_round", 2)
+    assert (public.noise_type, public.ou_sigma, public.max_grad_norm) == ("ou", 0.02, 0.5)
+    assert TD3Config.public_code(target_policy_noise=0.1).target_policy_noise == 0.1
     assert (TD3Config().target_policy_noise, TD3Config().delay_unit, TD3Config().policy_delay) == (0.2, "gradient_step", 2)
     # Table I
     cfg = SACConfig()
@@ -105,3 +121,31 @@ def test_learner_checks_env_and_config_types():
         DDPG(DDPGConfig(buffer_size=4096), TargetMatchVectorEnv(4, 1))
     with pytest.raises(ValueError, match="total_episodes"):
         SAC(SACConfig(buffer_size=4096), TargetMatchVectorEnv(8, 1)).learn(0)
+
+
+def test_train_checks_its_arguments():
+    learner = SAC(SACConfig(buffer_size=4096), spec=EnvSpec(obs_dim=2, action_dim=1, num_agents=1))
+    for steps in (0, 2.0, True):
+        with pytest.raises(ValueError, match=rf"gradient_steps={steps!r} is invalid; allowed: an integer >= 1"):
+            learner.train(steps)
+    with pytest.raises(ValueError, match=r"batch_size=0 is invalid; allowed: an integer >= 1 or None"):
+        learner.train(1, 0)
+
+
+def test_env_without_the_vector_interface_is_named():
+    with pytest.raises(ValueError, match=r"lacks num_envs, num_agents.*wrap it in algorithms\.envs\.GymVectorEnv"):
+        SAC(SACConfig(buffer_size=4096), gym.make("Pendulum-v1"))
+
+
+def test_gym_adapter_rejects_unbounded_actions():
+    with pytest.raises(ValueError, match="action bounds .* allowed: finite bounds"):
+        GymVectorEnv("rostrack-test/UnboundedActions-v0", 2)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("num_envs", 0), ("num_agents", 0), ("episode_length", 0), ("episode_length", 2.5), ("gain", 1.5), ("terminate_miss", 0.0)],
+)
+def test_target_match_env_checks_its_arguments(field, value):
+    with pytest.raises(ValueError, match=rf"{field}=.*allowed: "):
+        TargetMatchVectorEnv(**{field: value})

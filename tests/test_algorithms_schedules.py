@@ -39,6 +39,15 @@ def test_invalid_batch_schedules(kwargs):
         BatchSizeSchedule(**kwargs)
 
 
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [({"initial": 32, "bogus": 1}, r"unknown field\(s\) \['bogus'\]; allowed: \['initial'"), ({"factor": "2"}, "batch_size.factor must be a finite number")],
+)
+def test_invalid_batch_schedule_dicts_name_the_field(value, message):
+    with pytest.raises(ValueError, match=message):
+        SACConfig(batch_size=value)
+
+
 def test_exploration_noise_decay():
     """0.5 decaying by 0.9999 per episode (Table I); the public code decays once per 8 episodes."""
     paper = ExponentialDecay(0.5, 0.9999)

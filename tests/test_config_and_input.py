@@ -94,6 +94,19 @@ def test_from_dict_rejects_unknown_keys():
     assert "depth_m" in str(raised.value)  # the allowed names are listed
 
 
+def test_unknown_keyword_overrides_list_the_allowed_fields():
+    for make in (lambda: tracking_v0.parallel_env(num_tracker=2), lambda: tracking_v0.vector_env(2, foo=1)):
+        with pytest.raises(ValueError, match=r"unknown TrackingConfig field\(s\) \['(num_tracker|foo)'\]; allowed: .*num_trackers"):
+            make()
+
+
+@pytest.mark.parametrize("config", [{"depth_m": 15.0}, {}, "test1", 0])
+def test_a_config_that_is_not_a_tracking_config_is_refused(config):
+    for make in (lambda: tracking_v0.parallel_env(config), lambda: tracking_v0.vector_env(2, config)):
+        with pytest.raises(ValueError, match=r"config=\w+ is invalid; allowed: None or a TrackingConfig"):
+            make()
+
+
 def test_presets():
     with pytest.raises(ValueError, match="unknown preset 'nope'; allowed: test1, test2a, test2b"):
         TrackingConfig.preset("nope")
@@ -166,9 +179,9 @@ def test_parallel_env_action_checks():
         env.step({"tracker_1": np.zeros(1)})
     with pytest.raises(ValueError, match=r"actions are missing for \['tracker_0'\]"):
         env.step({**ok, "tracker_0": None})
-    with pytest.raises(ValueError, match="NaN or inf"):
+    with pytest.raises(ValueError, match="action of tracker_0 contains NaN or inf"):
         env.step({**ok, "tracker_0": np.array([math.nan])})
-    with pytest.raises(ValueError, match="NaN or inf"):
+    with pytest.raises(ValueError, match="action of tracker_1 contains NaN or inf"):
         env.step({**ok, "tracker_1": np.array([math.inf], dtype=np.float32)})
     # After refused steps the episode is untouched: same as a fresh env.
     twin = tracking_v0.parallel_env(num_trackers=N)
@@ -178,6 +191,54 @@ def test_parallel_env_action_checks():
         b = twin.step({"tracker_0": np.array([1.0], dtype=np.float32), "tracker_1": -1.0})[0]
         for agent in env.possible_agents:
             np.testing.assert_array_equal(a[agent], b[agent])
+
+
+@pytest.mark.parametrize("seed", ["12", 1.5, -1, True, [0, 1], [0, 1, 2, 3], [0, -1, 2], [0, 1.0, 2], np.array([[0, 1, 2]])])
+def test_vector_env_rejects_bad_seeds(venv, seed):
+    with pytest.raises(ValueError, match=r"seed=.* is invalid; allowed: None, an integer >= 0 .*a sequence of 3"):
+        venv.reset(seed=seed)
+
+
+def test_vector_env_accepts_seed_forms(venv):
+    obs, _ = venv.reset(seed=np.int64(4))
+    for same in ([4, 5, 6], (4, 5, 6), np.arange(4, 7), [np.int32(4), 5, 6]):
+        np.testing.assert_array_equal(venv.reset(seed=same)[0], obs)
+    venv.reset(seed=[None, 5, None])
+
+
+@pytest.mark.parametrize("seed", ["12", 1.5, -1, True, [0]])
+def test_parallel_and_gym_envs_reject_bad_seeds(seed):
+    from rostrack_mpe.gym_env import TrackingGymEnv
+
+    for env in (tracking_v0.parallel_env(), TrackingGymEnv()):
+        with pytest.raises(ValueError, match=r"seed=.* is invalid; allowed: None or an integer >= 0"):
+            env.reset(seed=seed)
+
+
+def test_set_state_checks_every_shape(venv):
+    import copy
+
+    good = venv.get_state()
+    cases = [
+        ("world", "tracker_pos", np.zeros((B + 1, N, 2)), r"state\['world'\]\['tracker_pos'\] has shape \(4, 2, 2\); expected shape \(3, 2, 2\)"),
+        ("estimator", "sums", np.zeros((B, 2, 9)), r"state\['estimator'\]\['sums'\] has shape"),
+        ("tape", "range_noise", None, r"state\['tape'\]\['range_noise'\] is missing"),
+        (None, "depth_km_sq", np.zeros((B,)), r"state\['depth_km_sq'\] has shape \(3,\)"),
+        (None, "obs", np.zeros((B, N, 3), dtype=np.float32), r"state\['obs'\] has shape"),
+        (None, "rngs", good["rngs"][:2], r"state\['rngs'\] has 2 generators; expected one per env"),
+        ("world", "bogus", np.zeros(B), r"state\['world'\] has unknown key\(s\) \['bogus'\]"),
+    ]
+    for group, key, value, message in cases:
+        bad = copy.deepcopy(good)
+        where = bad if group is None else bad[group]
+        if value is None:
+            del where[key]
+        else:
+            where[key] = value
+        with pytest.raises(ValueError, match=message):
+            venv.set_state(bad)
+    np.testing.assert_array_equal(venv.get_state()["world"]["tracker_pos"], good["world"]["tracker_pos"])
+    venv.set_state(good)
 
 
 def _aec_cycle(env, actions):

@@ -230,21 +230,32 @@ def test_other_user_mistakes(tmp_path):
         assert_user_error(rostrack("sweep", "quick", "--backend", "ray", *TINY_TRAIN, cwd=tmp_path), "pip install 'rostrack[ray]'")
 
 
-def test_bench_learn_prints_a_finite_table(tmp_path):
+def test_bench_learn_prints_a_finite_table_and_keeps_each_rows_policy(tmp_path):
     out = tmp_path / "learn.md"
     proc = rostrack(
         "bench", "learn", "--minutes", "0.02", "--eval-every", "0.01", "--episodes", "4", "--out", out,
-        "--set", "run.num_envs=4", "--set", "algo.updates_per_round=2", cwd=tmp_path,
+        "--save-dir", "policies", "--set", "run.num_envs=4", "--set", "algo.updates_per_round=2", cwd=tmp_path,
     )
     assert_ok(proc)
-    rows = [line for line in out.read_text().splitlines() if line.startswith("| sac (fast)")]
+    lines = out.read_text().splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    table = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")] for line in lines[2:]}
+    rows = [cells for name, cells in table.items() if name.startswith("sac (fast)")]
     assert rows, out.read_text()
-    for row in rows:
-        cells = [c.strip() for c in row.strip("|").split("|")]
-        transient, steady = float(cells[3]), float(cells[5])
-        assert np.isfinite(transient) and np.isfinite(steady) and transient > 0 and steady > 0
-    baseline = next(line for line in out.read_text().splitlines() if line.startswith("| predefined path"))
-    assert float(baseline.split("|")[4]) > 0
+    transient, steady = header.index("transient IQM (m)"), header.index("steady IQM (m)")
+    for cells in rows:
+        assert np.isfinite(float(cells[transient])) and float(cells[transient]) > 0
+        assert np.isfinite(float(cells[steady])) and float(cells[steady]) > 0
+    # Each yardstick against itself is no change; the bound is measured in the same run.
+    assert table["predefined"][header.index("vs predefined")] == "0"
+    assert table["reference-orbit"][header.index("vs reference orbit")] == "0"
+    assert float(table["true-target circle (oracle)"][transient]) > 0
+    saved = sorted((tmp_path / "policies").glob("sac-*.pt"))
+    assert len(saved) == len(rows)
+    from algorithms import load_learner
+
+    learner = load_learner(saved[-1])
+    assert np.isfinite(learner.predict(np.zeros((1, 1, learner.spec.obs_dim), dtype=np.float32))).all()
 
 
 def test_bench_learn_rejects_a_bad_budget(tmp_path):

@@ -35,3 +35,18 @@ def test_registered_and_equal_to_the_parallel_env():
 def test_several_trackers_are_refused():
     with pytest.raises(ValueError, match="num_trackers=2"):
         TrackingGymEnv(num_trackers=2)
+
+
+def test_np_random_is_the_generator_that_drives_the_episode():
+    env = gymnasium.make(rostrack_mpe.GYM_ENV_ID)
+    inner = env.unwrapped
+    env.reset(seed=3)
+    assert env.np_random is inner._env.np_random is inner._env.world.rngs[0]
+    assert env.unwrapped.np_random_seed == inner._env.np_random_seed
+    env.np_random = np.random.default_rng(8)
+    obs, _ = env.reset()
+    parallel = tracking_v0.parallel_env()
+    parallel.np_random = np.random.default_rng(8)
+    pobs, _ = parallel.reset()
+    np.testing.assert_array_equal(obs, pobs["tracker_0"])
+    assert env.unwrapped.np_random_seed == -1

@@ -331,6 +331,26 @@ def test_reference_orbit_reset_with_autoreset():
         assert np.all(policy.step_count[~done] == venv.world.state.step_count[~done, None])
 
 
+def test_reference_orbit_reset_with_a_batch_of_another_size_starts_fresh():
+    # evaluate_policy's last, smaller batch: reset(np.ones(b)) while the state is sized for the first.
+    cfg = TrackingConfig()
+    policy = ReferenceOrbit(cfg)
+    first = tracking_v0.vector_env(num_envs=8, config=cfg, autoreset=False)
+    obs, _ = first.reset(seed=0)
+    policy.reset(np.ones(8, dtype=bool))
+    for _ in range(5):
+        obs, *_ = first.step(policy(obs))
+    second = tracking_v0.vector_env(num_envs=3, config=cfg, autoreset=False)
+    obs, _ = second.reset(seed=0)
+    policy.reset(np.ones(3, dtype=bool))
+    assert policy.step_count.shape == (0, 1)
+    fresh = ReferenceOrbit(cfg)
+    np.testing.assert_array_equal(policy(obs), fresh(obs))
+    assert policy.step_count.tolist() == [[1]] * 3
+    with pytest.raises(ValueError, match=r"reset mask has shape \(3, 2\); expected \(B,\) or \(B, 1\)"):
+        policy.reset(np.ones((3, 2), dtype=bool))
+
+
 def test_split_observation_matches_the_world():
     for layout in ("paper", "reference"):
         venv = tracking_v0.vector_env(num_envs=4, autoreset=False, num_trackers=2, num_targets=3,
