@@ -98,6 +98,9 @@ class RunSection:
     seed: int = _spec("int", 1, low=0, high=2**31 - 1)
     algorithm: str = _spec("choice", "sac", choices=ALGORITHMS)
     episodes: int = _spec("int", 1000, low=1, high=10**9)  # total training episodes (all envs)
+    # Wall-time budget: stop at the first logged row past it (the final checkpoint and evaluation
+    # follow); counts this process plus the wall time of a finished earlier session. 0 = none.
+    max_minutes: float = _spec("float", 0.0, low=0.0, high=10**7)
     num_envs: int = _spec("int", 8, low=1, high=65536)  # parallel envs (paper: 8)
     log_every: int = _spec("int", 100, low=1, high=10**9)  # episodes between metric/TensorBoard rows
     checkpoint_every: int = _spec("int", 0, low=0, high=10**9)  # episodes; 0 = final checkpoint only

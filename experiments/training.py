@@ -21,6 +21,7 @@ A run folder (``<out_dir>/<name>/``)::
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import subprocess
@@ -190,15 +191,17 @@ def train_run(
     eval_dir = run_dir / "eval"
     periodic = _periodic_eval(cfg, eval_dir) if cfg.run.eval_every else None
     if progress:
-        progress(f"training {cfg.run.name}: {cfg.run.algorithm}, {cfg.run.episodes} episodes, {cfg.run.num_envs} envs, seed {cfg.run.seed} -> {run_dir}")
+        budget = f", at most {cfg.run.max_minutes:g} min" if cfg.run.max_minutes else ""
+        progress(f"training {cfg.run.name}: {cfg.run.algorithm}, {cfg.run.episodes} episodes{budget}, {cfg.run.num_envs} envs, seed {cfg.run.seed} -> {run_dir}")
     start = time.perf_counter()
     started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     commit_at_start = _git_commit()  # the code this process loaded, not what HEAD is when it ends
     previous = _previous_wall(run_dir) if resume else 0.0
+    budget_s = cfg.run.max_minutes * 60.0 - previous if cfg.run.max_minutes else math.inf
     try:
         learner.learn(
             cfg.run.episodes,
-            callback=periodic,
+            callback=_within_budget(periodic, start, budget_s),
             log_dir=run_dir,
             checkpoint_dir=ckpt_dir,
             resume=resume,
@@ -220,6 +223,7 @@ def train_run(
         "algorithm": cfg.run.algorithm,
         "seed": cfg.run.seed,
         "episodes": int(getattr(learner, "num_episodes", cfg.run.episodes)),
+        "stopped_by": "wall-time budget" if learner.num_episodes < cfg.run.episodes else "episodes",
         "env_steps": int(getattr(learner, "num_env_steps", 0)),
         "gradient_steps": int(getattr(learner, "num_gradient_steps", 0)),
         "wall_s": round(previous + wall, 1),
@@ -266,6 +270,18 @@ def final_evaluation(cfg: RunConfig, learner: Any, eval_dir: Path, progress: Cal
         cells = ", ".join(f"{k}: IQM {v['iqm_m']['value']:.2f} m" for k, v in entry["windows"].items())
         progress(f"final evaluation ({ev.episodes} episodes): {cells}")
     return entry
+
+
+def _within_budget(callback: Callable | None, start: float, budget_s: float) -> Callable | None:
+    """``callback`` that also stops training (returns False) once ``budget_s`` seconds have passed."""
+    if budget_s == math.inf:
+        return callback
+
+    def stop_at_budget(learner: Any, row: dict) -> bool | None:
+        result = callback(learner, row) if callback is not None else None
+        return False if time.perf_counter() - start >= budget_s else result
+
+    return stop_at_budget
 
 
 def _periodic_eval(cfg: RunConfig, eval_dir: Path) -> Callable:

@@ -132,6 +132,7 @@ def test_train_writes_the_run_folder(trained):
     assert list(run.glob("events.out.tfevents.*")), "no TensorBoard events"
     prov = json.loads((run / "provenance.json").read_text())
     assert prov["episodes"] >= 40 and prov["seed"] == 1 and prov["wall_s"] > 0 and "rostrack train quick" in prov["command"]
+    assert prov["stopped_by"] == "episodes"
     summary = json.loads((run / "eval" / "summary.json").read_text())
     assert np.isfinite(summary["policies"]["quick"]["windows"]["steps 1-75"]["iqm_m"]["value"])
     assert np.isfinite(np.load(run / "eval" / "errors_quick.npy")).all()
@@ -165,6 +166,15 @@ def test_train_resume_of_a_finished_run(trained):
     proc = rostrack("train", "quick", *TINY_TRAIN, "--quiet", "--resume", cwd=cwd)
     assert_ok(proc)
     assert_user_error(rostrack("train", "quick", *TINY_TRAIN, "--set", "run.seed=9", "--quiet", "--resume", cwd=cwd), "different config")
+
+
+def test_train_stops_at_its_wall_time_budget(tmp_path):
+    # 1 ms of budget: training stops at the first logged row, then writes the final checkpoint.
+    proc = rostrack("train", "quick", *TINY_TRAIN, "--set", "run.episodes=100000", "--set", "run.max_minutes=0.00002", "--quiet", cwd=tmp_path)
+    assert_ok(proc)
+    prov = json.loads((tmp_path / "runs" / "quick" / "provenance.json").read_text())
+    assert prov["stopped_by"] == "wall-time budget" and prov["episodes"] < 100
+    assert (tmp_path / "runs" / "quick" / "checkpoints" / "final.pt").is_file()
 
 
 def test_sweep_process_pool(tmp_path):
