@@ -20,7 +20,8 @@ predefined circle is worth; it is not a strict bound (another path shape could d
 ``--learner sb3`` (or ``both``) trains Stable-Baselines3's SAC for the same wall-time budget on the
 single-tracker Gymnasium face of the same env (``rostrack_mpe.gym_env``), with the same network
 sizes, and reports it the same way. ``save_dir`` keeps the policy of every row
-(``<learner>-<minutes>min``), so a row can be evaluated again later.
+(``<learner>-<minutes>min``) with the run's ``config.toml``, so ``rostrack evaluate`` or
+``compare`` can take a row's ``.pt`` file later.
 """
 
 from __future__ import annotations
@@ -211,6 +212,8 @@ def run(
 
     if save_dir is not None:
         save_dir = make_dir(save_dir, "--save-dir folder")
+        # The run config beside the policies makes them `rostrack evaluate/compare` inputs.
+        (save_dir / "config.toml").write_text(cfg.to_toml(header=f"resolved by rostrack bench learn from {cfg.source}"), encoding="utf-8")
     # Errors are evaluated on the physics of the run's env; the reward (shaping) plays no part.
     env_config = TrackingConfig.from_dict({**cfg.env.to_dict(), "error_shaping": 0.0})
     yardsticks = _Yardsticks(env_config, episodes, seed)

@@ -266,6 +266,7 @@ def test_bench_learn_prints_a_finite_table_and_keeps_each_rows_policy(tmp_path):
 
     learner = load_learner(saved[-1])
     assert np.isfinite(learner.predict(np.zeros((1, 1, learner.spec.obs_dim), dtype=np.float32))).all()
+    assert_ok(rostrack("evaluate", saved[-1], "--episodes", 2, "--steps", 10, "--bootstrap-reps", 20, cwd=tmp_path))
 
 
 def test_bench_learn_rejects_a_bad_budget(tmp_path):
