@@ -159,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="evaluation episodes (default 100, the paper's)")
     p.add_argument("--out", default="runs/reproduce", help="report folder (default runs/reproduce)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing report folder")
-    p.add_argument("--retrain", action="store_true", help="train the shipped policies again from scratch (their recorded command, seed and episodes) and evaluate those")
+    p.add_argument("--retrain", action="store_true", help="train the shipped policies again from scratch (their recorded configs: seed and episodes, or the 30-minute budget of the fast one; about 40 min on 2 cores) and evaluate those")
     p.add_argument("--bootstrap-reps", type=int, default=2000)
     p.add_argument("--study-episodes", type=int, default=None, help="episodes per cell of the loop-radius study (default: min(episodes, 50))")
     p.add_argument("--workers", type=int, default=None, help="parallel training runs with --retrain (default: CPU count)")

@@ -39,9 +39,13 @@ def test_reproduce_on_shipped_checkpoints(tmp_path):
     for fig in ("fig2_3_training_curves", "fig4_trajectories", "fig5_loop_radius", "fig6_depth_trajectories", "fig7_error_per_step"):
         assert (out / "figures" / f"{fig}.png").is_file() and (out / "figures" / f"{fig}.svg").is_file(), fig
     summary = json.loads((out / "summary.json").read_text())
-    for name in (SHIPPED[0].name, SHIPPED[1].name, "predefined"):
+    for name in (*(s.name for s in SHIPPED if s.name != "saca-depth200"), "predefined"):
         value = summary["test2b_15m"]["policies"][name]["windows"]["steps 1-75"]["iqm_m"]["value"]
         assert np.isfinite(value)
+    # the early-episode claims are also checked against the public code's controller
+    against_orbit = summary["test2b_15m_vs_reference_orbit"]["policies"][SHIPPED[3].name]["windows"]["steps 3-75"]
+    assert np.isfinite(against_orbit["relative_change"]["value"]) and 0 <= against_orbit["probability_of_improvement"]["value"] <= 1
+    assert any("reference-orbit" in c["claim"] for c in summary["claims"])
     errors = np.load(out / "errors" / "test2b_15m" / f"errors_{SHIPPED[0].name}.npy")
     assert errors.shape == (8, 200) and np.isfinite(errors).all()
     assert len(summary["claims"]) >= 6
