@@ -15,10 +15,11 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+from experiments.config import BASELINES
 from experiments.errors import UserError
 
 PROG = "rostrack"
-BASELINE_HELP = "predefined, reference-orbit, straight"
+BASELINE_HELP = ", ".join(BASELINES)
 POLICY_HELP = (
     "a run folder (runs/<name>), a checkpoint file inside one, a shipped policy name "
     f"(experiments/checkpoints/<name>), or a baseline ({BASELINE_HELP})"

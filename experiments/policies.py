@@ -23,10 +23,10 @@ from typing import Any, Callable
 
 import numpy as np
 
+from experiments.config import BASELINES
 from experiments.errors import UserError
 
 SHIPPED_DIR = Path(__file__).resolve().parent / "checkpoints"
-BASELINE_NAMES = ("predefined", "reference-orbit", "straight")
 CHECKPOINT_SUFFIXES = (".pt",)
 FINAL_CHECKPOINT = "final.pt"
 
@@ -105,7 +105,7 @@ def run_dir_of_checkpoint(checkpoint: Path) -> Path:
 
 def resolve_policy(spec: str) -> PolicySpec:
     """A baseline name, a run folder, a checkpoint file or a shipped policy name -> ``PolicySpec``."""
-    if spec in BASELINE_NAMES:
+    if spec in BASELINES:
         return PolicySpec(name=spec, kind="baseline", make=lambda config, _n=spec: baseline(_n, config))
     path = Path(spec)
     if not path.exists() and "/" not in spec and (SHIPPED_DIR / spec).is_dir():
@@ -113,7 +113,7 @@ def resolve_policy(spec: str) -> PolicySpec:
     if not path.exists():
         shipped = ", ".join(shipped_policies()) or "none"
         raise UserError(
-            f"policy {spec!r} not found; allowed: a baseline ({', '.join(BASELINE_NAMES)}), a run folder, "
+            f"policy {spec!r} not found; allowed: a baseline ({', '.join(BASELINES)}), a run folder, "
             f"a checkpoint file (.pt), or a shipped policy ({shipped})"
         )
     if path.is_dir():
@@ -127,9 +127,7 @@ def resolve_policy(spec: str) -> PolicySpec:
     from experiments.config import load_config
 
     run_config = load_config(run_dir / "config.toml")
-    name = run_config.run.name or run_dir.name
-    if run_dir.parent == SHIPPED_DIR:
-        name = run_dir.name
+    name = run_dir.name if run_dir.parent == SHIPPED_DIR else run_config.run.name
 
     def make(config: Any, _checkpoint: Path = checkpoint, _run: Any = run_config, _name: str = name) -> LearnedPolicy:
         from experiments import training
