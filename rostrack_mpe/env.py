@@ -79,10 +79,13 @@ class TrackingParallelEnv(ParallelEnv):
             value = np.asarray(actions[agent], dtype=np.float64)
             if value.size != 1:
                 raise ValueError(f"action of {agent} has shape {value.shape}; expected (1,)")
-            if not np.isfinite(value).all():
-                raise ValueError(f"action of {agent} contains NaN or inf; allowed: a finite number (clipped to [-1, 1])")
             batch[0, i] = value.reshape(())
-        obs, reward, terminated, truncated, info = self._batch.step_envs(self._batch.validate_actions(batch))
+        finite = np.isfinite(batch[0])
+        if not finite.all():
+            agent = self.possible_agents[int(np.argmin(finite))]
+            raise ValueError(f"action of {agent} contains NaN or inf; allowed: a finite number (clipped to [-1, 1])")
+        # batch is the [1, N] float64 that validate_actions would return: step the world directly.
+        obs, reward, terminated, truncated, info = self._batch.step_envs(batch)
         observations = self._per_agent_obs(obs)
         infos = self._per_agent_info(info)
         reward = float(reward[0])
