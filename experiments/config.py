@@ -35,6 +35,7 @@ TOP_LEVEL_KEYS = ("env_id",)
 ALGORITHMS = ("ddpg", "td3", "sac")
 BASELINES = ("predefined", "reference-orbit", "straight")
 DEVICES = ("cpu", "cuda", "auto")
+RESIDUAL_BASES = ("", "predefined")  # "" + rostrack_mpe.residual.RESIDUAL_BASES; checked in tests
 ENV_PRESETS = ("test1", "test2a", "test2b")
 NONE_WORDS = ("none", "null", "all")  # how TOML spells None for optional TrackingConfig fields
 
@@ -111,6 +112,10 @@ class RunSection:
     out_dir: str = _spec("str", "runs")
     device: str = _spec("choice", "cpu", choices=DEVICES)
     torch_threads: int = _spec("int", 1, low=0, high=1024)  # 0 = torch's default
+    # Residual actions (rostrack_mpe.residual): "" = the learner sets the heading change itself;
+    # "predefined" = its action, times residual_scale, is a correction added to the predefined path's.
+    residual_base: str = _spec("choice", "", choices=RESIDUAL_BASES)
+    residual_scale: float = _spec("float", 1.0, low=0.01, high=1.0)  # action = base + scale * learned
     description: str = _spec("str", "")
 
 
@@ -238,6 +243,8 @@ def from_dict(raw: Mapping[str, Any], source: str = "<dict>", name_default: str 
     if not run.name:
         run = dataclasses.replace(run, name=name_default)
     _check_name(run.name, source)
+    if run.residual_scale != 1.0 and not run.residual_base:
+        raise ConfigError(f"{source}: [run] residual_scale = {run.residual_scale!r} needs residual_base (allowed: 'predefined')")
     evaluation = _section(EvalSection, "eval", raw.get("eval", {}), source)
     env = _env_section(TrackingConfig, dict(raw.get("env", {})), source)
     algo = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in raw.get("algo", {}).items()}

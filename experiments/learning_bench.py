@@ -5,7 +5,9 @@ Trains one run config (the ``fast`` profile by default) with its fixed seed and,
 current deterministic policy with the paper's protocol on paired initial states. Each row gives
 the transient IQM error (steps 3-75) and the steady-state IQM error (steps 126-200), their change
 against two yardsticks evaluated once on the same states in the same process, and the probability
-of improvement on the transient window with its 95% bootstrap interval:
+of improvement on the transient window with its 95% bootstrap interval, and the mean episode
+return of the env's own reward without the shaping term (for Test 2b: eqs. 6-8), which is what
+the learner maximises (discounted); it shows how much the reward pays for a better transient:
 
 * ``predefined``: ``PredefinedPath``, our circle guidance round the LS estimate (the issue's
   yardstick);
@@ -58,6 +60,7 @@ class CurvePoint:
     episodes: int
     transient_iqm_m: float
     steady_iqm_m: float
+    mean_return: float  # the task's reward (no shaping) summed over an evaluation episode, mean
     against: dict[str, Comparison]  # keyed by YARDSTICKS
 
 
@@ -91,24 +94,29 @@ class _Yardsticks:
 
     def point(self, name: str, policy: Callable, wall_s: float, episodes: int) -> CurvePoint:
         result = evaluate_policy(policy, self.env_config, episodes=self.episodes, seed=self.seed)
-        return self._point(name, result.errors, wall_s, episodes)
+        return self._point(name, result, wall_s, episodes)
 
-    def _point(self, name: str, errors: np.ndarray, wall_s: float, episodes: int) -> CurvePoint:
+    def _point(self, name: str, result: EvaluationResult, wall_s: float, episodes: int) -> CurvePoint:
+        errors = result.errors
         return CurvePoint(
             learner=name,
             train_wall_s=wall_s,
             episodes=episodes,
             transient_iqm_m=float(metrics.iqm(metrics.window(errors, *TRANSIENT))),
             steady_iqm_m=float(metrics.iqm(metrics.window(errors, *STEADY))),
+            mean_return=float(np.mean(result.returns)),
             against={y: _compare(errors, self.results[y].errors) for y in YARDSTICKS},
         )
 
     def baseline_rows(self) -> list[str]:
-        return [format_point(self._point(name, r.errors, float("nan"), 0)) for name, r in self.results.items()]
+        return [format_point(self._point(name, r, float("nan"), 0)) for name, r in self.results.items()]
 
 
-def _row_name(learner: str, wall_s: float) -> str:
-    return f"{learner.split()[0].lower()}-{wall_s / 60:.0f}min"
+def _row_name(learner: str, wall_s: float, eval_every_s: float) -> str:
+    """``sac-15min``; in seconds (``sac-30s``) when rows are less than a minute apart, so that no
+    row's file overwrites another's."""
+    when = f"{wall_s / 60:.0f}min" if eval_every_s >= 60.0 else f"{wall_s:.0f}s"
+    return f"{learner.split()[0].lower()}-{when}"
 
 
 def ours(
@@ -128,9 +136,9 @@ def ours(
         learner.learn(learner.num_episodes + chunk)
         trained += time.perf_counter() - start
         if trained >= next_eval or trained >= budget_s:
-            point = yardsticks.point(name, LearnedPolicy(learner, name, cfg.env.obs_dim), trained, learner.num_episodes)
+            point = yardsticks.point(name, LearnedPolicy.of_run(learner, cfg, name), trained, learner.num_episodes)
             if save_dir is not None:
-                learner.save(save_dir / f"{_row_name(name, trained)}.pt", include_replay_buffer=False)
+                learner.save(save_dir / f"{_row_name(name, trained, eval_every_s)}.pt", include_replay_buffer=False)
             points.append(point)
             report(point)
             next_eval += eval_every_s
@@ -171,7 +179,7 @@ def sb3_sac(
             episodes = steps // train_config.max_cycles  # approximate: episodes can end early
             point = yardsticks.point("SB3 SAC", policy, trained, episodes)
             if save_dir is not None:
-                model.save(save_dir / f"{_row_name('SB3', trained)}.zip")
+                model.save(save_dir / f"{_row_name('SB3', trained, eval_every_s)}.zip")
             points.append(point)
             report(point)
             next_eval += eval_every_s
@@ -180,8 +188,9 @@ def sb3_sac(
 
 HEADER = (
     "| learner | train wall time | episodes | transient IQM (m) | vs predefined | PoI vs predefined [95% CI] | "
-    "vs reference orbit | PoI vs reference orbit [95% CI] | steady IQM (m) | vs predefined | vs reference orbit |\n"
-    "|---|---:|---:|---:|---:|---|---:|---|---:|---:|---:|"
+    "vs reference orbit | PoI vs reference orbit [95% CI] | steady IQM (m) | vs predefined | vs reference orbit | "
+    "task return |\n"
+    "|---|---:|---:|---:|---:|---|---:|---|---:|---:|---:|---:|"
 )
 
 
@@ -199,7 +208,7 @@ def format_point(p: CurvePoint) -> str:
     return (
         f"| {p.learner} | {wall} | {episodes} | {p.transient_iqm_m:.3f} | {change(pre.transient_change)} | {poi(pre)} | "
         f"{change(orbit.transient_change)} | {poi(orbit)} | {p.steady_iqm_m:.3f} | {change(pre.steady_change)} | "
-        f"{change(orbit.steady_change)} |"
+        f"{change(orbit.steady_change)} | {p.mean_return:.1f} |"
     )
 
 

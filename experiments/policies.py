@@ -45,12 +45,25 @@ class PolicySpec:
 
 
 class LearnedPolicy:
-    """A trained learner as a deterministic policy: ``predict(obs, deterministic=True)``."""
+    """A trained learner as a deterministic policy: ``predict(obs, deterministic=True)``, added to
+    the base path's action (``rostrack_mpe.residual.compose``) if the run learned residuals."""
 
-    def __init__(self, learner: Any, name: str, obs_dim: int):
+    def __init__(self, learner: Any, name: str, obs_dim: int, residual_base: Any = None, residual_scale: float = 1.0):
         self.learner = learner
         self.name = name
         self.obs_dim = obs_dim
+        self.residual_base = residual_base
+        self.residual_scale = residual_scale
+
+    @classmethod
+    def of_run(cls, learner: Any, cfg: Any, name: str | None = None) -> LearnedPolicy:
+        """The policy a run config trains: its observation size and its residual base, if any."""
+        base = None
+        if cfg.run.residual_base:
+            from rostrack_mpe.residual import residual_base
+
+            base = residual_base(cfg.run.residual_base, cfg.env)
+        return cls(learner, cfg.run.name if name is None else name, cfg.env.obs_dim, base, cfg.run.residual_scale)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
@@ -59,8 +72,12 @@ class LearnedPolicy:
                 f"policy {self.name!r} was trained on observations of size {self.obs_dim}; this env gives {obs.shape[-1]} "
                 "(evaluate it on the env config it was trained on)"
             )
-        actions = np.asarray(self.learner.predict(obs, deterministic=True), dtype=np.float64)
-        return actions.reshape(obs.shape[:2] + (1,))
+        actions = np.asarray(self.learner.predict(obs, deterministic=True), dtype=np.float64).reshape(obs.shape[:2] + (1,))
+        if self.residual_base is None:
+            return actions
+        from rostrack_mpe.residual import compose
+
+        return compose(self.residual_base(obs), actions, self.residual_scale)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Stateless (feed-forward actors)."""
@@ -133,6 +150,6 @@ def resolve_policy(spec: str) -> PolicySpec:
         from experiments import training
 
         learner = training.load_learner(_checkpoint, _run)
-        return LearnedPolicy(learner, _name, _run.env.obs_dim)
+        return LearnedPolicy.of_run(learner, _run, _name)
 
     return PolicySpec(name=name, kind="learned", make=make, train_config=run_config, source=str(checkpoint))

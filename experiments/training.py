@@ -120,9 +120,13 @@ def learner_config(cfg: RunConfig) -> Any:
 
 
 def make_env(cfg: RunConfig, num_envs: int | None = None) -> Any:
+    """The training env: the vector env of ``[env]``, wrapped for residual actions if
+    ``[run] residual_base`` names a base path."""
     from rostrack_mpe import tracking_v0
+    from rostrack_mpe.residual import ResidualVectorEnv
 
-    return tracking_v0.vector_env(num_envs=num_envs or cfg.run.num_envs, config=cfg.env)
+    env = tracking_v0.vector_env(num_envs=num_envs or cfg.run.num_envs, config=cfg.env)
+    return ResidualVectorEnv(env, cfg.run.residual_base, cfg.run.residual_scale) if cfg.run.residual_base else env
 
 
 def build_learner(cfg: RunConfig) -> Any:
@@ -255,7 +259,7 @@ def final_evaluation(cfg: RunConfig, learner: Any, eval_dir: Path, progress: Cal
 
     ev = cfg.eval
     eval_dir.mkdir(parents=True, exist_ok=True)
-    policy = LearnedPolicy(learner, cfg.run.name, cfg.env.obs_dim)
+    policy = LearnedPolicy.of_run(learner, cfg)
     results = [
         evaluate_policy(policy, cfg.env, episodes=ev.episodes, steps=ev.steps, seed=ev.seed, batch_size=ev.batch_size, name=cfg.run.name),
         evaluate_policy(baseline(ev.baseline, cfg.env), cfg.env, episodes=ev.episodes, steps=ev.steps, seed=ev.seed, batch_size=ev.batch_size, name=ev.baseline),
@@ -297,7 +301,7 @@ def _periodic_eval(cfg: RunConfig, eval_dir: Path) -> Callable:
         if episodes < state["next"]:
             return None
         state["next"] = (episodes // cfg.run.eval_every + 1) * cfg.run.eval_every
-        res = evaluate_policy(LearnedPolicy(learner, cfg.run.name, cfg.env.obs_dim), cfg.env, episodes=cfg.run.eval_episodes, steps=cfg.eval.steps, seed=cfg.eval.seed)
+        res = evaluate_policy(LearnedPolicy.of_run(learner, cfg), cfg.env, episodes=cfg.run.eval_episodes, steps=cfg.eval.steps, seed=cfg.eval.seed)
         out = {"episodes": episodes}
         for label, (a, b) in {"steps 1-75": (1, 75), "steps 126-200": (126, 200)}.items():
             if b <= res.steps:

@@ -279,13 +279,18 @@ def test_checkpoints_are_pruned_and_can_skip_the_replay_buffer(tmp_path):
     assert restored.num_episodes >= 120
 
 
-def test_resume_on_the_tracking_env(tmp_path):
-    """rostrack_mpe's vector env has get_state/set_state: a resumed run continues bit for bit."""
+@pytest.mark.parametrize("residual", [False, True], ids=["plain", "residual"])
+def test_resume_on_the_tracking_env(tmp_path, residual):
+    """rostrack_mpe's vector env (and its residual-action wrapper) has get_state/set_state: a
+    resumed run continues bit for bit."""
     tracking_v0 = pytest.importorskip("rostrack_mpe.tracking_v0")
+    from rostrack_mpe.residual import ResidualVectorEnv
+
     config = SACConfig(**{**SMALL, "env_id": "tracking", "env_kwargs": {"max_cycles": 10}})
 
     def env():
-        return tracking_v0.vector_env(num_envs=8, max_cycles=10)
+        plain = tracking_v0.vector_env(num_envs=8, max_cycles=10)
+        return ResidualVectorEnv(plain) if residual else plain
 
     def kill(learner, row):
         if row["episodes"] >= 120:
