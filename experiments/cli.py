@@ -227,13 +227,13 @@ def _version() -> str:
 # --------------------------------------------------------------------------- subcommands
 def cmd_train(args: argparse.Namespace) -> int:
     from experiments import training
-    from experiments.config import load_config
+    from experiments.config import load_config, train_command
 
     cfg = load_config(args.config, args.sets)
     if args.out_dir:
         cfg = cfg.replace_sections(run={"out_dir": args.out_dir})
-    argv = [PROG, "train", str(args.config)] + [f"--set {s}" for s in args.sets]
-    result = training.train_run(cfg, resume=args.resume, overwrite=args.overwrite, progress=None if args.quiet else _info, command=" ".join(argv))
+    command = train_command(args.config, args.sets)
+    result = training.train_run(cfg, resume=args.resume, overwrite=args.overwrite, progress=None if args.quiet else _info, command=command)
     print(result["run_dir"])
     return 0
 

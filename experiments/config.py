@@ -173,6 +173,12 @@ class RunConfig:
         return from_dict(raw, source=self.source, name_default=self.run.name)
 
 
+def train_command(config: str | Path, sets: Iterable[str] = ()) -> str:
+    """The ``rostrack train`` command line that trains ``config`` with ``--set`` overrides ``sets``
+    (written into a run's provenance)."""
+    return " ".join(["rostrack", "train", str(config), *(f"--set {s}" for s in sets)])
+
+
 def resolve_config_path(path: str | Path) -> Path:
     """A file path, or the name of a shipped config (``quick``, ``test2b_saca``...)."""
     candidate = Path(path)

@@ -106,32 +106,24 @@ def _progress_default(message: str) -> None:
 
 
 def _retrain(out: Path, workers: int | None, progress: Callable[[str], None]) -> dict[str, str]:
-    from concurrent.futures import ProcessPoolExecutor
-    import multiprocessing
     import os
 
     from experiments.config import load_config
-    from experiments.sweep import train_job
+    from experiments.sweep import run_in_processes
 
-    jobs = {}
+    jobs = []
     for s in SHIPPED:
         shipped_cfg = SHIPPED_DIR / s.name / "config.toml"
         config = str(shipped_cfg) if shipped_cfg.is_file() else s.config
         load_config(config)  # validate now
-        jobs[s.name] = (config, [f"run.name={s.name}"])
+        jobs.append((s.name, config, [f"run.name={s.name}"]))
     workers = workers or max(1, min(len(jobs), os.cpu_count() or 1))
     progress(f"retraining {len(jobs)} policies with {workers} workers into {out / 'retrain'}")
-    ctx = multiprocessing.get_context("spawn")
-    dirs = {}
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {name: pool.submit(train_job, cfg, sets, str(out / "retrain"), True) for name, (cfg, sets) in jobs.items()}
-        for name, fut in futures.items():
-            res = fut.result()
-            if not res["ok"]:
-                raise UserError(f"retraining {name} failed: {res['error']}")
-            progress(f"retrained {name} in {res['wall_s']:.0f} s")
-            dirs[name] = res["run_dir"]
-    return dirs
+    results = run_in_processes(jobs, str(out / "retrain"), True, workers, progress)
+    failed = [(name, res["error"]) for (name, _, _), res in zip(jobs, results) if not res["ok"]]
+    if failed:
+        raise UserError("retraining failed: " + "; ".join(f"{name}: {error}" for name, error in failed))
+    return {name: res["run_dir"] for (name, _, _), res in zip(jobs, results)}
 
 
 def reproduce(

@@ -21,7 +21,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from experiments.config import ConfigError, load_config, parse_override
+from experiments.config import ConfigError, load_config, parse_override, train_command
 from experiments.errors import UserError
 
 
@@ -76,8 +76,7 @@ def train_job(config: str, sets: Sequence[str], out_dir: str | None, overwrite: 
         cfg = load_config(config, sets)
         if out_dir:
             cfg = cfg.replace_sections(run={"out_dir": out_dir})
-        command = " ".join(["rostrack", "train", str(config)] + [f"--set {s}" for s in sets])
-        result = training.train_run(cfg, overwrite=overwrite, progress=None, command=command)
+        result = training.train_run(cfg, overwrite=overwrite, progress=None, command=train_command(config, sets))
         return {"ok": True, "run_dir": result["run_dir"], "final": result.get("final_eval"), "wall_s": time.perf_counter() - start}
     except UserError as exc:
         return {"ok": False, "error": str(exc), "wall_s": time.perf_counter() - start}
@@ -85,17 +84,22 @@ def train_job(config: str, sets: Sequence[str], out_dir: str | None, overwrite: 
         return {"ok": False, "error": f"{type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - start}
 
 
-def _run_process(runs, config, out_dir, overwrite, workers, progress) -> list[dict[str, Any]]:
-    results: list[dict[str, Any] | None] = [None] * len(runs)
+def run_in_processes(
+    jobs: Sequence[tuple[str, str, Sequence[str]]], out_dir: str | None, overwrite: bool, workers: int,
+    progress: Callable[[str], None] | None,
+) -> list[dict[str, Any]]:
+    """``train_job`` for each ``(name, config, sets)`` in a pool of spawned processes; the results
+    in job order (used by ``sweep`` and by ``rostrack reproduce --retrain``)."""
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(train_job, config, r["sets"], out_dir, overwrite): i for i, r in enumerate(runs)}
+        futures = {pool.submit(train_job, config, sets, out_dir, overwrite): i for i, (_, config, sets) in enumerate(jobs)}
         for future in as_completed(futures):
             i = futures[future]
             results[i] = future.result()
             if progress:
                 status = "done" if results[i]["ok"] else "FAILED: " + results[i]["error"]
-                progress(f"[{sum(r is not None for r in results)}/{len(runs)}] {runs[i]['name']}: {status} ({results[i]['wall_s']:.0f} s)")
+                progress(f"[{sum(r is not None for r in results)}/{len(jobs)}] {jobs[i][0]}: {status} ({results[i]['wall_s']:.0f} s)")
     return results  # type: ignore[return-value]
 
 
@@ -131,7 +135,7 @@ def run_sweep(
     base = load_config(config, overrides)
     root = Path(out_dir or base.run.out_dir)
     if dry_run:
-        lines = [f"{len(runs)} runs:"] + [f"  {r['name']}: rostrack train {config} " + " ".join(f"--set {s}" for s in r["sets"]) for r in runs]
+        lines = [f"{len(runs)} runs:"] + [f"  {r['name']}: {train_command(config, r['sets'])}" for r in runs]
         return {"runs": runs, "report": "\n".join(lines)}
     if not overwrite:
         existing = [r["name"] for r in runs if (root / r["name"]).exists()]
@@ -145,7 +149,7 @@ def run_sweep(
     if backend == "ray":
         results = _run_ray(runs, config, out_dir, overwrite, progress)
     else:
-        results = _run_process(runs, config, out_dir, overwrite, workers, progress)
+        results = run_in_processes([(r["name"], config, r["sets"]) for r in runs], out_dir, overwrite, workers, progress)
     report = sweep_report(config, runs, results, time.perf_counter() - start, backend, workers)
     (sweep_dir / "sweep.md").write_text(report, encoding="utf-8")
     from experiments.reporting import write_json

@@ -55,3 +55,25 @@ def test_reproduce_on_shipped_checkpoints(tmp_path):
         cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=120,
     )
     assert again.returncode != 0 and "already exists" in again.stderr and "Traceback" not in again.stderr
+
+
+def test_retrain_trains_each_shipped_config_in_the_process_pool(tmp_path, monkeypatch):
+    """`reproduce --retrain`'s training step (experiments.sweep.run_in_processes), on two tiny configs."""
+    from experiments import reproduce
+
+    tiny = {"run.episodes": 20, "run.log_every": 10, "algo.random_episodes": 10, "algo.batch_size": 32, "algo.updates_per_round": 2, "eval.episodes": 2, "eval.bootstrap_reps": 20}
+    from experiments.config import CONFIG_DIR, load_config
+
+    base = load_config(CONFIG_DIR / "quick.toml", [f"{k}={v}" for k, v in tiny.items()])
+    config = tmp_path / "tiny.toml"
+    config.write_text(base.to_toml(), encoding="utf-8")
+    monkeypatch.setattr(reproduce, "SHIPPED", (reproduce.Shipped("tiny-a", str(config), "a"), reproduce.Shipped("tiny-b", str(config), "b")))
+    monkeypatch.setattr(reproduce, "SHIPPED_DIR", tmp_path / "no-shipped-policies")
+    messages = []
+    dirs = reproduce._retrain(tmp_path / "out", 2, messages.append)
+    assert set(dirs) == {"tiny-a", "tiny-b"}
+    for name, folder in dirs.items():
+        provenance = json.loads((tmp_path / "out" / "retrain" / name / "provenance.json").read_text())
+        assert provenance["command"] == f"rostrack train {config} --set run.name={name}"
+        assert os.path.samefile(folder, tmp_path / "out" / "retrain" / name)
+    assert any("tiny-a: done" in m for m in messages) and any("tiny-b: done" in m for m in messages)
