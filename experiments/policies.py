@@ -57,7 +57,9 @@ class LearnedPolicy:
 
     @classmethod
     def of_run(cls, learner: Any, cfg: Any, name: str | None = None) -> LearnedPolicy:
-        """The policy a run config trains: its observation size and its residual base, if any."""
+        """The policy a run config trains: its observation size and its residual base, if any. The
+        base is built from the run's own env config, so the policy stays the same function of the
+        observation on whatever env it is evaluated."""
         base = None
         if cfg.run.residual_base:
             from rostrack_mpe.residual import residual_base
