@@ -49,12 +49,13 @@ class Spec:
     low: float = -math.inf
     high: float = math.inf
     choices: tuple[str, ...] = ()
+    low_open: bool = False  # the low bound itself is not allowed: (low, high]
 
     def allowed(self) -> str:
         if self.kind == "int":
             return _interval("an integer", self.low, self.high)
         if self.kind == "float":
-            return _interval("a number", self.low, self.high)
+            return _interval("a number", self.low, self.high, self.low_open)
         if self.kind == "bool":
             return "true or false"
         if self.kind == "choice":
@@ -66,7 +67,8 @@ class Spec:
             return isinstance(value, int) and not isinstance(value, bool) and self.low <= value <= self.high
         if self.kind == "float":
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            return ok and not math.isnan(value) and self.low <= value <= self.high
+            above_low = value > self.low if self.low_open else value >= self.low
+            return ok and not math.isnan(value) and above_low and value <= self.high
         if self.kind == "bool":
             return isinstance(value, bool)
         if self.kind == "choice":
@@ -74,17 +76,17 @@ class Spec:
         return isinstance(value, str)
 
 
-def _interval(what: str, low: float, high: float) -> str:
+def _interval(what: str, low: float, high: float, low_open: bool = False) -> str:
     def num(x: float) -> str:
         return str(int(x)) if float(x).is_integer() else f"{x:g}"
 
     if low == -math.inf and high == math.inf:
         return what
     if high == math.inf:
-        return f"{what} >= {num(low)}"
+        return f"{what} {'>' if low_open else '>='} {num(low)}"
     if low == -math.inf:
         return f"{what} <= {num(high)}"
-    return f"{what} in [{num(low)}, {num(high)}]"
+    return f"{what} in {'(' if low_open else '['}{num(low)}, {num(high)}]"
 
 
 def _spec(kind: str, default: Any, **kw: Any) -> Any:
@@ -115,7 +117,8 @@ class RunSection:
     # Residual actions (rostrack_mpe.residual): "" = the learner sets the heading change itself;
     # "predefined" = its action, times residual_scale, is a correction added to the predefined path's.
     residual_base: str = _spec("choice", "", choices=RESIDUAL_BASES)
-    residual_scale: float = _spec("float", 1.0, low=0.01, high=1.0)  # action = base + scale * learned
+    # action = base + scale * learned; the same (0, 1] as rostrack_mpe.residual.check_scale
+    residual_scale: float = _spec("float", 1.0, low=0.0, high=1.0, low_open=True)
     description: str = _spec("str", "")
 
 

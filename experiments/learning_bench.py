@@ -217,14 +217,12 @@ def run(
     seed: int = DEFAULT_EVAL_SEED, save_dir: str | Path | None = None,
 ) -> str:
     """Print the table row by row as it is measured and return it as markdown."""
-    from rostrack_mpe import TrackingConfig
-
     if save_dir is not None:
         save_dir = make_dir(save_dir, "--save-dir folder")
         # The run config beside the policies makes them `rostrack evaluate/compare` inputs.
         (save_dir / "config.toml").write_text(cfg.to_toml(header=f"resolved by rostrack bench learn from {cfg.source}"), encoding="utf-8")
     # Errors are evaluated on the physics of the run's env; the reward (shaping) plays no part.
-    env_config = TrackingConfig.from_dict({**cfg.env.to_dict(), "error_shaping": 0.0})
+    env_config = cfg.env.replace(error_shaping=0.0)
     yardsticks = _Yardsticks(env_config, episodes, seed)
     lines = [HEADER, *yardsticks.baseline_rows()]
     print("\n".join(lines), flush=True)

@@ -80,12 +80,7 @@ class TrackingParallelEnv(ParallelEnv):
             if value.size != 1:
                 raise ValueError(f"action of {agent} has shape {value.shape}; expected (1,)")
             batch[0, i] = value.reshape(())
-        finite = np.isfinite(batch[0])
-        if not finite.all():
-            agent = self.possible_agents[int(np.argmin(finite))]
-            raise ValueError(f"action of {agent} contains NaN or inf; allowed: a finite number (clipped to [-1, 1])")
-        # batch is the [1, N] float64 that validate_actions would return: step the world directly.
-        obs, reward, terminated, truncated, info = self._batch.step_envs(batch)
+        obs, reward, terminated, truncated, info = self._batch.step_envs(self._batch.validate_actions(batch, self.possible_agents))
         observations = self._per_agent_obs(obs)
         infos = self._per_agent_info(info)
         reward = float(reward[0])

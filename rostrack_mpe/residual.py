@@ -3,10 +3,10 @@
 Residual policy learning (Silver et al. 2018, "Residual Policy Learning"; Johannink et al. 2019,
 "Residual Reinforcement Learning for Robot Control"): the learner's action ``r`` in [-1, 1] is
 added to a base controller's action, ``a = clip(base(obs) + scale * r, -1, 1)``. ``scale`` in
-(0, 1] bounds how far the learner may depart from the base (1: it can steer anywhere). A policy that outputs
-``r = 0`` flies the base path exactly, so training starts from the predefined circle instead of
-from a random walk, and the learner only has to find where departing from it pays (the approach,
-the first circle). The base reads the same observation the learner sees, so the residual problem
+(0, 1] bounds how far the learner may depart from the base (1: it can steer anywhere). A policy
+that outputs ``r = 0`` flies the base path exactly, so training starts from the predefined circle
+instead of from a random walk, and the learner only has to find where departing from it pays
+(the approach, the first circle). The base reads the same observation the learner sees, so the residual problem
 is an MDP over the same states.
 
 ``compose`` is the one place the two actions are combined: ``ResidualVectorEnv`` uses it while
@@ -37,6 +37,7 @@ def residual_base(name: str, config: Any) -> PredefinedPath:
 
 
 def check_scale(scale: float) -> float:
+    """``scale`` as a float, or a ValueError naming the allowed range (0, 1]."""
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < scale <= 1.0:
         raise ValueError(f"residual scale={scale!r} is invalid; allowed: a number in (0, 1]")
     return float(scale)
@@ -60,7 +61,6 @@ class ResidualVectorEnv:
 
     def __init__(self, env: Any, base: str = "predefined", scale: float = 1.0):
         self.env = env
-        self.base_name = base
         self.base = residual_base(base, env.config)
         self.scale = check_scale(scale)
         self._obs: np.ndarray | None = None

@@ -154,8 +154,12 @@ class TrackingVectorEnv:
         self._obs = obs
         return obs, reward.astype(np.float32), terminated, truncated, infos
 
-    def validate_actions(self, actions: Any) -> np.ndarray:
-        """Check shape and finiteness; returns float64 [B, N] (clipped to [-1, 1] when applied)."""
+    def validate_actions(self, actions: Any, agent_names: Sequence[str] | None = None) -> np.ndarray:
+        """Check shape and finiteness; returns float64 [B, N] (clipped to [-1, 1] when applied).
+
+        The error for a NaN or inf names the first bad (env, tracker), or the tracker's name from
+        ``agent_names`` (the PettingZoo face's agents).
+        """
         array = np.asarray(actions, dtype=np.float64)
         if array.shape == self._action_shape:
             array = array[..., 0]
@@ -163,8 +167,14 @@ class TrackingVectorEnv:
             raise ValueError(
                 f"actions have shape {array.shape}; expected {self._action_shape} (envs, trackers, 1)"
             )
-        if not np.isfinite(array).all():
-            raise ValueError("actions contain NaN or inf; allowed: finite numbers (clipped to [-1, 1])")
+        finite = np.isfinite(array)
+        if not finite.all():
+            env, tracker = (int(i) for i in np.argwhere(~finite)[0])
+            if agent_names is not None:
+                raise ValueError(f"action of {agent_names[tracker]} contains NaN or inf; allowed: a finite number (clipped to [-1, 1])")
+            raise ValueError(
+                f"actions contain NaN or inf (first at env {env}, tracker {tracker}); allowed: finite numbers (clipped to [-1, 1])"
+            )
         return array
 
     def state(self) -> np.ndarray:

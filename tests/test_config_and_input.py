@@ -152,6 +152,8 @@ def test_vector_env_rejects_non_finite_actions(venv, bad):
     actions[1, 0, 0] = bad
     with pytest.raises(ValueError, match="NaN or inf"):
         venv.step(actions)
+    with pytest.raises(ValueError, match=r"first at env 1, tracker 0"):
+        venv.step(actions)
 
 
 def test_vector_env_accepts_and_clips(venv):

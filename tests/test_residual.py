@@ -115,6 +115,8 @@ def test_config_key_is_checked_and_matches_the_env_layer():
     assert cfgmod.RESIDUAL_BASES == ("",) + residual.RESIDUAL_BASES
     with pytest.raises(ConfigError, match=r"\[run\] residual_base = 'orbit' is invalid; allowed: one of '', 'predefined'"):
         load_config("fast", ["run.residual_base=orbit"])
+    with pytest.raises(ConfigError, match=r"\[run\] residual_scale = 0.0 is invalid; allowed: a number in \(0, 1\]"):
+        load_config("fast_residual", ["run.residual_scale=0"])
     with pytest.raises(ConfigError, match=r"residual_scale = 0.5 needs residual_base"):
         load_config("fast", ["run.residual_scale=0.5"])
     with pytest.raises(ValueError, match=r"residual scale=0 is invalid; allowed: a number in \(0, 1\]"):
