@@ -1,7 +1,8 @@
-"""Compiled loops over the batch axis: the only place the world's arithmetic is written.
+"""Compiled loops over the batch axis: the world's physics, observation and reward arithmetic.
 
 Each kernel walks the env rows it is given (``rows`` or all of them) and updates the state arrays
-of ``WorldState``, ``BatchedLeastSquares`` and the scenario in place. Written as plain loops and
+of ``WorldState`` and the scenario in place (each estimator's arithmetic is in its own module
+under ``rostrack_mpe/estimators/``, written the same way). Written as plain loops and
 compiled with numba, the same code serves a PettingZoo env (B = 1, where numpy's per-call overhead
 would dominate) and a vector env of thousands (where the loops run at C speed with no temporaries).
 
@@ -19,10 +20,7 @@ from numba import njit
 TWO_PI = 2.0 * math.pi
 MISSING_RANGE = -1.0  # a range that was not measured (max range or dropout), as in the public code
 
-MOTION_STATIC, MOTION_CONSTANT_VELOCITY, MOTION_RANDOM_HEADING, MOTION_LEVY = 0, 1, 2, 3
-
-# Running-sum slots of the LS normal equations (estimator.py explains the algebra).
-_N, _X, _Y, _XX, _XY, _YY, _B, _XB, _YB = range(9)
+MOTION_STATIC, MOTION_CONSTANT_VELOCITY, MOTION_RANDOM_HEADING, MOTION_LEVY, MOTION_PRESET = 0, 1, 2, 3, 4
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -30,10 +28,14 @@ _N, _X, _Y, _XX, _XY, _YY, _B, _XB, _YB = range(9)
 def advance(
     actions, slots, heading, tracker_pos, current, max_yaw, yaw_std, yaw_tape, step_len,
     motion, target_pos, target_step, target_speed, heading_tape, levy_tape,
+    target_heading, turn_rate, turn_left, countdown, interval_tape, interval_first, interval_last, turn_steps,
 ):  # fmt: skip
     """One step of tracker kinematics (paper eq. 2) and target motion for every env.
 
-    ``actions`` [B, N] must be finite; they are clipped to [-1, 1] here.
+    ``actions`` [B, N] must be finite; they are clipped to [-1, 1] here. A preset's target flies
+    straight at its speed; when its countdown runs out it draws a new heading (``heading_tape``)
+    and turns onto it at a constant rate over ``turn_steps`` steps, and draws the next countdown
+    U{interval_first..interval_last} (``interval_tape``).
     """
     num_envs, num_trackers = heading.shape
     num_targets = target_pos.shape[1]
@@ -54,6 +56,20 @@ def advance(
             if motion == MOTION_CONSTANT_VELOCITY:
                 target_pos[b, m, 0] += target_step[b, m, 0]
                 target_pos[b, m, 1] += target_step[b, m, 1]
+            elif motion == MOTION_PRESET:
+                if countdown[b, m] <= 0:
+                    change = (heading_tape[b, k, m] - target_heading[b, m] + math.pi) % TWO_PI - math.pi
+                    turn_rate[b, m] = change / turn_steps
+                    turn_left[b, m] = turn_steps
+                    span = interval_last - interval_first + 1
+                    countdown[b, m] = interval_first + int(math.floor(interval_tape[b, k, m] * span))
+                if turn_left[b, m] > 0:
+                    target_heading[b, m] = (target_heading[b, m] + turn_rate[b, m]) % TWO_PI
+                    turn_left[b, m] -= 1
+                countdown[b, m] -= 1
+                length = target_speed[b, m]
+                target_pos[b, m, 0] += length * math.cos(target_heading[b, m])
+                target_pos[b, m, 1] += length * math.sin(target_heading[b, m])
             else:
                 length = target_speed[b, m]
                 if motion == MOTION_LEVY:
@@ -63,17 +79,15 @@ def advance(
                 target_pos[b, m, 1] += length * math.sin(angle)
 
 
-# --------------------------------------------------------------------------- ranges + LS
+# --------------------------------------------------------------------------- ranges
 @njit(cache=True)
 def measure(
     rows, slots, tracker_pos, target_pos, depth_sq, range_bias, noise_km, range_tape,
     max_range, dropout_p, dropout_tape, ranges,
-    sums, origin, stored, total_points, last_observer, last_range, window,
-    estimate, has_estimate, degenerate, min_isotropy, min_points, plausible_factor, plausible_margin,
 ):  # fmt: skip
-    """Range from every tracker to every target (section III-D), then the LS update (III-E).
+    """Planar range from every tracker to every target (section III-D) into ``ranges`` [B, N, M].
 
-    ``max_range`` <= 0 disables the range limit; ``window`` <= 0 keeps every point.
+    ``max_range`` <= 0 disables the range limit; a range that was not measured is MISSING_RANGE.
     """
     num_trackers = tracker_pos.shape[1]
     num_targets = target_pos.shape[1]
@@ -95,137 +109,22 @@ def measure(
                     valid = False
                 if dropout_p > 0.0 and dropout_tape[b, k, n, m] < dropout_p:
                     valid = False
-                if valid:
-                    ranges[b, n, m] = planar
-                    # Every tracker's range feeds the target's one estimator (cooperative LS).
-                    _ls_add(b, m, px, py, planar, sums, origin, stored, total_points, last_observer, last_range, window)
-                else:
-                    ranges[b, n, m] = MISSING_RANGE
-        for m in range(num_targets):
-            _ls_solve(
-                b, m, tracker_pos[b, 0, 0], tracker_pos[b, 0, 1], sums, origin, total_points, last_observer,
-                last_range, window, estimate, has_estimate, degenerate, min_isotropy, min_points,
-                plausible_factor, plausible_margin,
-            )  # fmt: skip
-
-
-@njit(cache=True)
-def _row_terms_into(s, sign, x, y, z):
-    b = x * x + y * y - z * z
-    s[_N] += sign
-    s[_X] += sign * x
-    s[_Y] += sign * y
-    s[_XX] += sign * x * x
-    s[_XY] += sign * x * y
-    s[_YY] += sign * y * y
-    s[_B] += sign * b
-    s[_XB] += sign * x * b
-    s[_YB] += sign * y * b
-
-
-@njit(cache=True)
-def _ls_add(b, m, ox, oy, z, sums, origin, stored, total_points, last_observer, last_range, window):
-    """Add one range to the running sums; slide the window; rebuild the sums once per lap."""
-    x = ox - origin[b, m, 0]
-    y = oy - origin[b, m, 1]
-    s = sums[b, m]
-    _row_terms_into(s, 1.0, x, y, z)
-    total = total_points[b, m]
-    if window > 0:
-        slot = total % window
-        if total >= window:
-            _row_terms_into(s, -1.0, stored[b, m, slot, 0], stored[b, m, slot, 1], stored[b, m, slot, 2])
-        stored[b, m, slot, 0] = x
-        stored[b, m, slot, 1] = y
-        stored[b, m, slot, 2] = z
-    total += 1
-    total_points[b, m] = total
-    last_observer[b, m, 0] = ox
-    last_observer[b, m, 1] = oy
-    last_range[b, m] = z
-    if window > 0 and total % window == 0:
-        # A full lap of the ring: recompute the sums exactly so add/subtract rounding cannot drift.
-        for j in range(9):
-            s[j] = 0.0
-        for w in range(window):
-            _row_terms_into(s, 1.0, stored[b, m, w, 0], stored[b, m, w, 1], stored[b, m, w, 2])
-
-
-@njit(cache=True)
-def _ls_solve(
-    b, m, fallback_x, fallback_y, sums, origin, total_points, last_observer, last_range, window,
-    estimate, has_estimate, degenerate, min_isotropy, min_points, plausible_factor, plausible_margin,
-):  # fmt: skip
-    """Solve 2 Cov(p) q = Cov(p, b); keep the previous estimate when the geometry is degenerate."""
-    total = total_points[b, m]
-    points = total if window <= 0 else min(total, window)
-    good = False
-    if points >= min_points:
-        s = sums[b, m]
-        n = s[_N]
-        mx, my, mb = s[_X] / n, s[_Y] / n, s[_B] / n
-        cxx = s[_XX] / n - mx * mx
-        cxy = s[_XY] / n - mx * my
-        cyy = s[_YY] / n - my * my
-        cxb = s[_XB] / n - mx * mb
-        cyb = s[_YB] / n - my * mb
-        det = cxx * cyy - cxy * cxy
-        trace = cxx + cyy
-        # 4 det / trace^2 is 1 for observers spread evenly in all directions, 0 for collinear ones.
-        if trace > 0.0 and det > 0.0 and 4.0 * det / (trace * trace) >= min_isotropy:
-            qx = 0.5 * (cyy * cxb - cxy * cyb) / det + origin[b, m, 0]
-            qy = 0.5 * (cxx * cyb - cxy * cxb) / det + origin[b, m, 1]
-            dx = qx - last_observer[b, m, 0]
-            dy = qy - last_observer[b, m, 1]
-            # The target lies at range z from the newest observer: a solution far beyond is wrong.
-            if math.sqrt(dx * dx + dy * dy) <= plausible_factor * last_range[b, m] + plausible_margin:
-                estimate[b, m, 0] = qx
-                estimate[b, m, 1] = qy
-                has_estimate[b, m] = True
-                good = True
-        degenerate[b, m] = not good
-    else:
-        degenerate[b, m] = False
-    if not good and not has_estimate[b, m]:
-        # Before the first estimate, q_hat is the tracker's own position (section III-E).
-        estimate[b, m, 0] = fallback_x
-        estimate[b, m, 1] = fallback_y
-
-
-@njit(cache=True)
-def ls_add_rows(
-    rows, observer, ranges, valid, sums, origin, stored, total_points, last_observer, last_range, window,
-):  # fmt: skip
-    """Add one range per (row, target) where ``valid``; ``observer`` [R, 2], ``ranges`` [R, M]."""
-    for i in range(rows.shape[0]):
-        for m in range(ranges.shape[1]):
-            if valid[i, m]:
-                _ls_add(rows[i], m, observer[i, 0], observer[i, 1], ranges[i, m], sums, origin, stored,
-                        total_points, last_observer, last_range, window)  # fmt: skip
-
-
-@njit(cache=True)
-def ls_solve_rows(
-    rows, fallback, sums, origin, total_points, last_observer, last_range, window,
-    estimate, has_estimate, degenerate, min_isotropy, min_points, plausible_factor, plausible_margin,
-):  # fmt: skip
-    """Solve every target of the given rows; ``fallback`` [R, 2] is used before any estimate."""
-    for i in range(rows.shape[0]):
-        for m in range(sums.shape[1]):
-            _ls_solve(rows[i], m, fallback[i, 0], fallback[i, 1], sums, origin, total_points, last_observer,
-                      last_range, window, estimate, has_estimate, degenerate, min_isotropy, min_points,
-                      plausible_factor, plausible_margin)  # fmt: skip
+                ranges[b, n, m] = planar if valid else MISSING_RANGE
 
 
 # --------------------------------------------------------------------------- observation
 @njit(cache=True)
 def observe(
-    rows, reference_layout, tracker_pos, heading, speed, estimate, has_estimate, ranges, depth_km, origin, out,
+    rows, reference_layout, tracker_pos, heading, speed, estimate, has_estimate, ranges, depth_km, origin,
+    with_velocity, velocity, velocity_to_mps, spread, out,
 ):  # fmt: skip
     """Per-tracker observations (section III-F) of the envs ``rows`` into ``out`` [B, N, obs_dim].
 
     Paper layout: [p, v (m/s), p - q_hat_j, p_k - p (k != i), z_j]; p - q_hat is 0 without an
     estimate. Reference layout: [v (km/s), p, q_hat_j - p, p_k - p, z_j, depth_j, origin].
+    ``with_velocity`` (a velocity-carrying estimator) appends, per target j, the estimated target
+    velocity [vx_j, vy_j] in m/s and the estimate's spread sqrt(trace P_j) in km (0 without an
+    estimate); ``velocity`` is in km per step, times ``velocity_to_mps`` gives m/s.
     """
     num_trackers = heading.shape[1]
     num_targets = estimate.shape[1]
@@ -272,6 +171,14 @@ def observe(
                     j += 1
                 o[j] = origin[b, n, 0]
                 o[j + 1] = origin[b, n, 1]
+                j += 2
+            if with_velocity:
+                for m in range(num_targets):
+                    known = has_estimate[b, m]
+                    o[j] = velocity[b, m, 0] * velocity_to_mps if known else 0.0
+                    o[j + 1] = velocity[b, m, 1] * velocity_to_mps if known else 0.0
+                    o[j + 2] = spread[b, m] if known else 0.0
+                    j += 3
 
 
 # --------------------------------------------------------------------------- reward

@@ -13,11 +13,23 @@ import numbers
 from dataclasses import dataclass
 from typing import Any
 
+from rostrack_mpe.estimators import ESTIMATORS
+
 TARGET_MOTIONS = ("static", "constant_velocity", "random_heading", "levy")
 RANGE_NOISE_MODELS = ("gaussian", "uniform")
 REWARD_FORMS = ("paper", "reference")
 OBSERVATION_LAYOUTS = ("paper", "reference")
 RENDER_MODES = ("human", "rgb_array")  # of the PettingZoo and Gymnasium faces (rendering.py)
+
+# Target motion presets modelled on the public peer's difficulty levels: speed U(low, high) x the
+# vehicle's speed, drawn per target and episode, and a new heading every U(first, last) steps
+# (core.py turns onto it over TURN_STEPS steps).
+TARGET_PRESETS: dict[str, tuple[float, float, int, int]] = {
+    "easy": (0.10, 0.35, 50, 200),
+    "medium": (0.20, 0.50, 35, 100),
+    "hard": (0.50, 0.70, 10, 50),
+    "expert": (0.83, 0.86, 5, 15),
+}
 
 # Error thresholds e_th of the paper's reward tests (section V-B), in metres.
 REWARD_PRESETS: dict[str, dict[str, Any]] = {
@@ -48,6 +60,9 @@ class TrackingConfig:
     max_depth_m: float | None = None  # if set, each target's depth is U(depth_m, max_depth_m) per episode
     target_motion: str = "static"  # the paper's targets are static (section III-B)
     max_target_speed_mps: float = 0.0  # speed for moving targets: U(0, max) per episode
+    # A TARGET_PRESETS name: manoeuvring targets at a preset speed range and turn rate (then
+    # target_motion stays "static" and max_target_speed_mps 0; the preset sets both).
+    target_preset: str | None = None
     init_min_distance_km: float = 0.04  # initial target distance from tracker 0 (public code: 40 m..1 km)
     init_max_distance_km: float = 1.0
     init_area_km: float = 1.0  # trackers start uniform in [-init_area_km, init_area_km]^2
@@ -62,6 +77,14 @@ class TrackingConfig:
     # --- estimator (section III-E)
     ls_window: int | None = 30  # last W valid ranges of a target; None = all ranges of the episode
     ls_min_isotropy: float = 1e-9  # below this 4*det/trace^2 of the observer spread, geometry is degenerate
+    # Which estimator (rostrack_mpe.estimators.ESTIMATORS): "ls" is the paper's; "ekf" and "pf"
+    # are nearly-constant-velocity tracking filters for moving targets.
+    estimator: str = "ls"
+    filter_accel_std_mps2: float = 0.01  # white-acceleration std of the filters' motion model
+    filter_speed_std_mps: float = 0.5  # prior std of each velocity component at initialisation
+    filter_range_std_m: float | None = None  # range std the filters assume; None: from range_noise(_m)
+    pf_particles: int = 2000  # particles per (env, target)
+    pf_resample_threshold: float = 0.5  # resample when the effective sample size < this x particles
 
     # --- observation (section III-F)
     observation_layout: str = "paper"
@@ -99,6 +122,13 @@ class TrackingConfig:
             _check_float(self, "max_depth_m", self.depth_m, 11_000.0)
         _check_choice(self, "target_motion", TARGET_MOTIONS)
         _check_float(self, "max_target_speed_mps", 0.0, math.inf)
+        if self.target_preset is not None:
+            _check_choice(self, "target_preset", tuple(TARGET_PRESETS))
+            if self.target_motion != "static" or self.max_target_speed_mps != 0.0:
+                _fail(
+                    "target_preset", self.target_preset,
+                    "None when target_motion or max_target_speed_mps is set (a preset sets both)",
+                )  # fmt: skip
         _check_float(self, "init_min_distance_km", 0.0, math.inf)
         _check_float(self, "init_max_distance_km", self.init_min_distance_km, math.inf)
         _check_float(self, "init_area_km", 0.0, math.inf)
@@ -111,6 +141,13 @@ class TrackingConfig:
         if self.ls_window is not None:
             _check_int(self, "ls_window", 4, 1_000_000)
         _check_float(self, "ls_min_isotropy", 0.0, 1.0)
+        _check_choice(self, "estimator", tuple(ESTIMATORS))
+        _check_float(self, "filter_accel_std_mps2", 0.0, 10.0)
+        _check_float(self, "filter_speed_std_mps", 0.0, 100.0, low_open=True)
+        if self.filter_range_std_m is not None:
+            _check_float(self, "filter_range_std_m", 0.0, 10_000.0, low_open=True)
+        _check_int(self, "pf_particles", 16, 1_000_000)
+        _check_float(self, "pf_resample_threshold", 0.0, 1.0)
         _check_choice(self, "observation_layout", OBSERVATION_LAYOUTS)
         _check_choice(self, "reward_form", REWARD_FORMS)
         _check_float(self, "reward_lambda", 0.0, math.inf)
@@ -157,11 +194,37 @@ class TrackingConfig:
         return self.step_length_km / (2.0 * math.sin(self.max_yaw_step_rad / 2.0))
 
     @property
+    def estimator_has_velocity(self) -> bool:
+        """Whether the estimator models target velocity (then the observation carries it)."""
+        from rostrack_mpe.estimators import estimator_class
+
+        return estimator_class(self.estimator).has_velocity
+
+    @property
+    def filter_range_std_km(self) -> float:
+        """Range std the filters assume: ``filter_range_std_m``, else the noise model's std."""
+        if self.filter_range_std_m is not None:
+            return self.filter_range_std_m / 1000.0
+        std = self.range_noise_m if self.range_noise == "gaussian" else self.range_noise_m / math.sqrt(3.0)
+        return max(std, 1e-3) / 1000.0
+
+    @property
+    def target_speed_range_mps(self) -> tuple[float, float]:
+        """Target speeds are U(low, high) m/s per target and episode."""
+        if self.target_preset is None:
+            return 0.0, self.max_target_speed_mps
+        low, high, _, _ = TARGET_PRESETS[self.target_preset]
+        return low * self.speed_mps, high * self.speed_mps
+
+    @property
     def obs_dim(self) -> int:
         n, m = self.num_trackers, self.num_targets
-        if self.observation_layout == "paper":
-            return 4 + 2 * m + 2 * (n - 1) + m
-        return 4 + 2 * m + 2 * (n - 1) + m + m + 2
+        dim = 4 + 2 * m + 2 * (n - 1) + m
+        if self.observation_layout == "reference":
+            dim += m + 2
+        if self.estimator_has_velocity:
+            dim += 3 * m  # estimated velocity (m/s) and spread (km) per target (_kernels.observe)
+        return dim
 
 
 def _check_known(values: dict[str, Any]) -> None:

@@ -2,7 +2,8 @@
 
 ``WorldState`` holds every array with a leading batch axis B (``[B, N, ...]`` for trackers,
 ``[B, M, ...]`` for targets). ``TrackingWorld`` advances all B envs in one call: tracker kinematics
-(paper eq. 2), target motion, range measurement (section III-D) and the LS update (section III-E).
+(paper eq. 2), target motion, range measurement (section III-D) and the estimator update (the
+paper's LS, section III-E, or a tracking filter: ``rostrack_mpe.estimators``).
 What the agents see and are rewarded for lives in ``scenario.py``; the PettingZoo and vector faces
 are thin wrappers over one ``TrackingWorld``.
 
@@ -20,9 +21,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from rostrack_mpe.config import TrackingConfig
+from rostrack_mpe.config import TARGET_PRESETS, TrackingConfig
 from rostrack_mpe import _kernels
-from rostrack_mpe.estimator import MIN_POINTS, PLAUSIBLE_MARGIN_KM, PLAUSIBLE_RANGE_FACTOR, BatchedLeastSquares
+from rostrack_mpe.estimators import Estimator, estimator_class
 
 _MOTION_CODES = {
     "static": _kernels.MOTION_STATIC,
@@ -30,6 +31,10 @@ _MOTION_CODES = {
     "random_heading": _kernels.MOTION_RANDOM_HEADING,
     "levy": _kernels.MOTION_LEVY,
 }
+# A target preset's heading change is a constant-rate turn spread over this many steps (2 minutes):
+# a 90-degree turn at 0.5 m/s is then an acceleration of about 6.5 mm/s^2, a vessel-like manoeuvre
+# rather than an instantaneous jump that no motion model could follow.
+TURN_STEPS = 4
 OTHER_TRACKER_MIN_DISTANCE_KM = 0.3
 LEVY_BETA = 1.9  # Levy exponent of the public code's Mantegna walk (reference section 1.6)
 LEVY_MAX_STEP = 5.0  # clip of the Mantegna step, in units of the target's speed times dt
@@ -44,7 +49,11 @@ class WorldState:
     current: np.ndarray  # [B, 2] ocean-current drift per step
     target_pos: np.ndarray  # [B, M, 2]
     target_step: np.ndarray  # [B, M, 2] constant-velocity displacement per step
-    target_speed: np.ndarray  # [B, M] displacement length per step for the random walks
+    target_speed: np.ndarray  # [B, M] displacement length per step for the random walks and presets
+    target_heading: np.ndarray  # [B, M] course of a preset's manoeuvring target, rad
+    target_turn_rate: np.ndarray  # [B, M] rad per step while a preset's target turns
+    target_turn_left: np.ndarray  # [B, M] steps of the current turn still to fly
+    target_countdown: np.ndarray  # [B, M] steps until a preset's target picks a new heading
     depth_km: np.ndarray  # [B, M]
     in_range_origin: np.ndarray  # [B, N, 2] last position within max range (reference layout)
     ranges: np.ndarray  # [B, N, M] planar ranges of the last measurement, _kernels.MISSING_RANGE if none
@@ -61,6 +70,10 @@ class WorldState:
             target_pos=np.zeros((b, m, 2)),
             target_step=np.zeros((b, m, 2)),
             target_speed=np.zeros((b, m)),
+            target_heading=np.zeros((b, m)),
+            target_turn_rate=np.zeros((b, m)),
+            target_turn_left=np.zeros((b, m), dtype=np.int64),
+            target_countdown=np.zeros((b, m), dtype=np.int64),
             depth_km=np.zeros((b, m)),
             in_range_origin=np.zeros((b, n, 2)),
             ranges=np.zeros((b, n, m)),
@@ -84,12 +97,13 @@ class NoiseTape:
         self.config = config
         self.block = min(config.max_cycles + 1, self.block_limit)
         b, k, n, m = num_envs, self.block, config.num_trackers, config.num_targets
-        walks = config.target_motion in ("random_heading", "levy")
+        walks = config.target_motion in ("random_heading", "levy") or config.target_preset is not None
         self.range_noise = np.zeros((b, k, n, m))
         self.dropout = np.zeros((b, k, n, m if config.range_dropout > 0 else 0))
         self.yaw = np.zeros((b, k, n if config.yaw_noise_std_rad > 0 else 0))
         self.target_heading = np.zeros((b, k, m if walks else 0))
         self.levy_step = np.zeros((b, k, m if config.target_motion == "levy" else 0))
+        self.turn_interval = np.zeros((b, k, m if config.target_preset is not None else 0))
 
     def fill(self, rows: np.ndarray, rngs: list[np.random.Generator]) -> None:
         """Draw the next block for each row in ``rows`` from that row's own generator."""
@@ -106,6 +120,8 @@ class NoiseTape:
                 self.target_heading[row] = rng.uniform(0.0, 2.0 * math.pi, self.target_heading.shape[1:])
             if self.levy_step.size:
                 self.levy_step[row] = _mantegna_steps(rng, self.levy_step.shape[1:])
+            if self.turn_interval.size:
+                self.turn_interval[row] = rng.random(self.turn_interval.shape[1:])
 
 
 def _mantegna_steps(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
@@ -122,19 +138,19 @@ def _mantegna_steps(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndar
 
 
 class TrackingWorld:
-    """B tracking envs advanced together: kinematics, target motion, ranges, LS."""
+    """B tracking envs advanced together: kinematics, target motion, ranges, the estimator."""
 
     def __init__(self, config: TrackingConfig, num_envs: int):
         self.config = config
         self.num_envs = num_envs
         self.state = WorldState.zeros(num_envs, config.num_trackers, config.num_targets)
         self.tape = NoiseTape(config, num_envs)
-        self.estimator = BatchedLeastSquares(
-            num_envs, config.num_targets, config.ls_window, config.ls_min_isotropy
-        )
+        self.estimator: Estimator = estimator_class(config.estimator)(config, num_envs)
         self._depth_km_sq = np.zeros((num_envs, config.num_targets))
         self.all_rows = np.arange(num_envs)
-        self._motion = _MOTION_CODES[config.target_motion]
+        self._motion = _kernels.MOTION_PRESET if config.target_preset else _MOTION_CODES[config.target_motion]
+        preset = TARGET_PRESETS.get(config.target_preset or "", (0.0, 0.0, 0, 0))
+        self._turn_interval = np.array(preset[2:], dtype=np.int64)  # [first, last] steps between turns
         # One generator per env row; the faces own and (re)seed them.
         self.rngs: list[np.random.Generator] = [np.random.default_rng(row) for row in range(num_envs)]
 
@@ -144,10 +160,11 @@ class TrackingWorld:
         rngs = self.rngs
         cfg = self.config
         n, m = cfg.num_trackers, cfg.num_targets
-        draws = np.stack([rngs[row].random(3 * n + 5 * m + 2) for row in rows])
+        preset = cfg.target_preset is not None
+        draws = np.stack([rngs[row].random(3 * n + 5 * m + 2 + (m if preset else 0)) for row in rows])
         self.tape.fill(rows, rngs)
-        cut = np.cumsum([2 * n, n, m, m, m, 1, 1, m])
-        pos, heading, dist, bearing, depth, cur_speed, cur_dir, tgt_heading, tgt_speed = np.split(
+        cut = np.cumsum([2 * n, n, m, m, m, 1, 1, m, m])
+        pos, heading, dist, bearing, depth, cur_speed, cur_dir, tgt_heading, tgt_speed, first_turn = np.split(
             draws, cut, axis=1
         )
         s = self.state
@@ -176,16 +193,29 @@ class TrackingWorld:
         current_per_step = cfg.max_current_mps * cfg.dt_s / 1000.0 * cur_speed
         cur_angle = 2.0 * math.pi * cur_dir
         s.current[rows] = np.concatenate((np.cos(cur_angle), np.sin(cur_angle)), axis=1) * current_per_step
-        speed = cfg.max_target_speed_mps * cfg.dt_s / 1000.0 * tgt_speed
+        if preset:
+            low_mps, high_mps = cfg.target_speed_range_mps
+            speed = (low_mps + (high_mps - low_mps) * tgt_speed) * cfg.dt_s / 1000.0
+        else:
+            speed = cfg.max_target_speed_mps * cfg.dt_s / 1000.0 * tgt_speed
         s.target_speed[rows] = speed
         moving = cfg.target_motion == "constant_velocity"
         tgt_angle = 2.0 * math.pi * tgt_heading
         direction = np.stack((np.cos(tgt_angle), np.sin(tgt_angle)), axis=-1)
         s.target_step[rows] = direction * speed[..., None] if moving else 0.0
+        s.target_heading[rows] = tgt_angle
+        s.target_turn_rate[rows] = 0.0
+        s.target_turn_left[rows] = 0
+        s.target_countdown[rows] = self._interval_steps(first_turn) if preset else 0
         s.in_range_origin[rows] = tracker_pos
         s.step_count[rows] = 0
-        self.estimator.reset_rows(rows, tracker_pos[:, 0, :])
+        self.estimator.reset_rows(rows, tracker_pos[:, 0, :], [rngs[row] for row in rows])
         self._measure(rows, np.zeros(len(rows), dtype=np.int64))
+
+    def _interval_steps(self, u: np.ndarray) -> np.ndarray:
+        """Steps until the next heading change, U{first..last} from uniforms ``u`` in [0, 1)."""
+        first, last = self._turn_interval
+        return first + np.floor(u * (last - first + 1)).astype(np.int64)
 
     def _initial_offset(self, distance_u: np.ndarray, bearing_u: np.ndarray, min_km: float) -> np.ndarray:
         """Offsets [..., 2] at U(min_km, init_max) km and bearing 2 pi * bearing_u."""
@@ -207,17 +237,17 @@ class TrackingWorld:
         _kernels.advance(
             actions, slots, s.heading, s.tracker_pos, s.current, cfg.max_yaw_step_rad, cfg.yaw_noise_std_rad,
             tape.yaw, cfg.step_length_km, self._motion, s.target_pos, s.target_step, s.target_speed,
-            tape.target_heading, tape.levy_step,
+            tape.target_heading, tape.levy_step, s.target_heading, s.target_turn_rate, s.target_turn_left,
+            s.target_countdown, tape.turn_interval, self._turn_interval[0], self._turn_interval[1], TURN_STEPS,
         )  # fmt: skip
         self._measure(self.all_rows, slots)
 
     def _measure(self, rows: np.ndarray, slots: np.ndarray) -> None:
-        """Ranges from every tracker to every target and the LS update, for ``rows``."""
-        cfg, s, tape, est = self.config, self.state, self.tape, self.estimator
+        """Ranges from every tracker to every target, then the estimator's update, for ``rows``."""
+        cfg, s, tape = self.config, self.state, self.tape
         _kernels.measure(
             rows, slots, s.tracker_pos, s.target_pos, self._depth_km_sq, cfg.range_bias,
             cfg.range_noise_m / 1000.0, tape.range_noise, cfg.max_range_km or 0.0, cfg.range_dropout,
-            tape.dropout, s.ranges, est.sums, est.origin, est.stored_rows, est.total_points,
-            est.last_observer, est.last_range, est.kernel_window, est.estimate, est.has_estimate,
-            est.degenerate, est.min_isotropy, MIN_POINTS, PLAUSIBLE_RANGE_FACTOR, PLAUSIBLE_MARGIN_KM,
+            tape.dropout, s.ranges,
         )  # fmt: skip
+        self.estimator.update(rows, s.tracker_pos, s.ranges)

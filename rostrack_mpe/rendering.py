@@ -110,7 +110,7 @@ def _snapshot(world: Any) -> _Snapshot:
         target_pos=np.array(s.target_pos[0], dtype=np.float64),
         step_count=int(s.step_count[0]),
         ranges=np.array(s.ranges[0], dtype=np.float64),
-        estimate=np.array(est.estimate[0], dtype=np.float64),
+        estimate=np.array(est.position[0], dtype=np.float64),
         has_estimate=np.array(est.has_estimate[0], dtype=bool),
     )
 

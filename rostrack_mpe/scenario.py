@@ -28,6 +28,7 @@ class TrackingScenario:
 
     def __init__(self, config: TrackingConfig):
         self.config = config
+        self._no_spread = np.zeros((0, 0))
 
     def observe(self, world: TrackingWorld, rows: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """Per-tracker observations, float32 [B, N, obs_dim] (layouts in ``_kernels.observe``).
@@ -37,16 +38,19 @@ class TrackingScenario:
         cfg, s, est = self.config, world.state, world.estimator
         if out is None:
             out = np.empty((world.num_envs, cfg.num_trackers, cfg.obs_dim), dtype=np.float32)
+        with_velocity = est.has_velocity
+        spread = est.spread_km() if with_velocity else self._no_spread
         _kernels.observe(
             world.all_rows if rows is None else rows, cfg.observation_layout == "reference", s.tracker_pos,
-            s.heading, cfg.speed_mps, est.estimate, est.has_estimate, s.ranges, s.depth_km, s.in_range_origin, out,
+            s.heading, cfg.speed_mps, est.position, est.has_estimate, s.ranges, s.depth_km, s.in_range_origin,
+            with_velocity, est.velocity, 1000.0 / cfg.dt_s, spread, out,
         )  # fmt: skip
         return out
 
     def estimate_error_km(self, world: TrackingWorld, rows: np.ndarray | None = None) -> np.ndarray:
         """||q_hat - q|| per target [B, M] (or [len(rows), M] of ``rows``); before an estimate, q_hat
         is tracker 0's position."""
-        estimate, target = world.estimator.estimate, world.state.target_pos
+        estimate, target = world.estimator.position, world.state.target_pos
         if rows is not None:
             estimate, target = estimate[rows], target[rows]
         error = np.empty(estimate.shape[:2])
@@ -72,7 +76,7 @@ class TrackingScenario:
         terminated = np.empty(world.num_envs, dtype=bool)
         if cfg.reward_form == "paper":
             _kernels.paper_reward(
-                s.tracker_pos, est.estimate, est.has_estimate, error, cfg.reward_lambda,
+                s.tracker_pos, est.position, est.has_estimate, error, cfg.reward_lambda,
                 cfg.distance_threshold_km, cfg.error_threshold_m / 1000.0, cfg.max_distance_km,
                 cfg.min_distance_km, cfg.tracker_collision_km, FAR_PENALTY, NEAR_PENALTY,
                 TRACKER_COLLISION_PENALTY, reward, terminated,
@@ -96,7 +100,8 @@ class TrackingScenario:
         """Per-env arrays that evaluation reads (the policy sees only the observation)."""
         est = world.estimator
         return {
-            "estimate": est.estimate.copy(),  # [B, M, 2] km
+            "estimate": est.position.copy(),  # [B, M, 2] km
+            "velocity": est.velocity.copy(),  # [B, M, 2] km per step (zeros for the LS)
             "target": world.state.target_pos.copy(),  # [B, M, 2] km
             "error_m": 1000.0 * error,  # [B, M]
             "num_points": est.num_points(),  # [B, M]

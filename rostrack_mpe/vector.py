@@ -187,11 +187,10 @@ class TrackingVectorEnv:
     def _state_arrays(self) -> dict[str, dict[str, np.ndarray]]:
         """The live arrays that ``get_state`` copies, by group."""
         world = self.world
-        est = world.estimator
         return {
             "world": world.state.arrays(),
             "tape": {k: v for k, v in vars(world.tape).items() if isinstance(v, np.ndarray)},
-            "estimator": {k: v for k, v in vars(est).items() if isinstance(v, np.ndarray) and not k.startswith("_")},
+            "estimator": world.estimator.state_arrays(),
         }
 
     def get_state(self) -> dict[str, Any]:

@@ -39,6 +39,13 @@ BAD_VALUES = {
     "range_dropout": ([1.0, 1.5, -0.1, True, "0.1", NAN], "a number in [0.0, 1.0)"),
     "ls_window": ([3, 0, -30, 30.0, True, "30", NAN], "an integer in [4, 1000000]"),
     "ls_min_isotropy": ([-1e-9, 1.5, True, NAN], "a number in [0.0, 1.0]"),
+    "estimator": (["kalman", "LS", "", 0, None], "'ls', 'ekf', 'pf'"),
+    "filter_accel_std_mps2": ([-0.01, 11.0, True, "0.01", NAN], "a number in [0.0, 10.0]"),
+    "filter_speed_std_mps": ([0.0, -0.5, 101.0, True, "0.5", NAN], "a number in (0.0, 100.0]"),
+    "filter_range_std_m": ([0.0, -1.0, 20_000.0, True, "1", NAN], "a number in (0.0, 10000.0]"),
+    "pf_particles": ([0, 15, 2_000_000, 2000.0, True, "2000", NAN], "an integer in [16, 1000000]"),
+    "pf_resample_threshold": ([-0.1, 1.5, True, "0.5", NAN], "a number in [0.0, 1.0]"),
+    "target_preset": (["fast", "Medium", "", 0], "'easy', 'medium', 'hard', 'expert'"),
     "observation_layout": (["jan22", "PAPER", 7, None], "'paper', 'reference'"),
     "reward_form": (["code", "", 0, None], "'paper', 'reference'"),
     "reward_lambda": ([-0.01, True, "0.01", NAN], "a finite number in [0.0, inf)"),
@@ -326,7 +333,7 @@ def test_d_max_terminates_with_minus_100():
         turn = np.remainder(away - parts.heading + math.pi, 2 * math.pi) - math.pi
         actions = np.clip(turn / cfg.max_yaw_step_rad, -1, 1) if step > 8 else np.ones((num_envs, 1))
         obs, reward, terminated, truncated, info = venv.step(actions[..., None])
-        est, p = venv.world.estimator.estimate[:, 0], venv.world.state.tracker_pos[:, 0]
+        est, p = venv.world.estimator.position[:, 0], venv.world.state.tracker_pos[:, 0]
         d_hat = np.linalg.norm(p - est, axis=1)
         live = ~ended
         far = d_hat > cfg.max_distance_km

@@ -1,4 +1,4 @@
-"""The batched least-squares estimator (rostrack_mpe.estimator.BatchedLeastSquares, paper III-E).
+"""The batched least-squares estimator (rostrack_mpe.estimators.ls.BatchedLeastSquares, paper III-E).
 
 Units are km throughout, as inside the world.
 """
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rostrack_mpe import tracking_v0
-from rostrack_mpe.estimator import MIN_POINTS, PLAUSIBLE_MARGIN_KM, PLAUSIBLE_RANGE_FACTOR, BatchedLeastSquares
+from rostrack_mpe.estimators.ls import MIN_POINTS, PLAUSIBLE_MARGIN_KM, PLAUSIBLE_RANGE_FACTOR, BatchedLeastSquares
 
 ALL = slice(None)
 

@@ -51,7 +51,7 @@ def run_batch(policy_cls, num_envs=EPISODES, steps=STEPS, seed=0, policy_kwargs=
         log["truncated"].append(truncated[:, 0])
         log["degenerate"].append(info["degenerate"])
         log["has_estimate"].append(info["has_estimate"])
-        log["d_hat"].append(np.linalg.norm(state.tracker_pos[:, :, None, :] - est.estimate[:, None, :, :], axis=-1))
+        log["d_hat"].append(np.linalg.norm(state.tracker_pos[:, :, None, :] - est.position[:, None, :, :], axis=-1))
         log["obs_finite"].append(np.isfinite(obs).all(axis=(1, 2)))
         log["tracker_to_target"].append(np.linalg.norm(state.tracker_pos[:, 0, :] - state.target_pos[:, 0, :], axis=-1))
     return policy, {k: np.array(v) for k, v in log.items()}
@@ -363,7 +363,7 @@ def test_split_observation_matches_the_world():
         np.testing.assert_allclose(parts.position, state.tracker_pos, atol=1e-6)
         np.testing.assert_allclose(np.cos(parts.heading), np.cos(state.heading), atol=1e-6)
         np.testing.assert_allclose(np.sin(parts.heading), np.sin(state.heading), atol=1e-6)
-        expected = (est.estimate[:, None, :, :] - state.tracker_pos[:, :, None, :]) * est.has_estimate[:, None, :, None]
+        expected = (est.position[:, None, :, :] - state.tracker_pos[:, :, None, :]) * est.has_estimate[:, None, :, None]
         np.testing.assert_allclose(parts.to_estimate, expected, atol=1e-6)
         assert np.array_equal(parts.has_estimate, np.broadcast_to(est.has_estimate[:, None, :], (4, 2, 3)))
         np.testing.assert_allclose(parts.others[:, 0, 0], state.tracker_pos[:, 1] - state.tracker_pos[:, 0], atol=1e-6)

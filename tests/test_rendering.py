@@ -111,7 +111,7 @@ def test_estimate_marker_only_with_an_estimate():
             break
     assert est.has_estimate[0, 0], "the LS never produced an estimate while circling"
     frame = env.render()
-    assert _colour_near(frame, probe.to_pixels(est.estimate[0, 0]), colour, radius=2)
+    assert _colour_near(frame, probe.to_pixels(est.position[0, 0]), colour, radius=2)
     env.close()
 
 
