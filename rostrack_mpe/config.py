@@ -31,6 +31,12 @@ TARGET_PRESETS: dict[str, tuple[float, float, int, int]] = {
     "expert": (0.83, 0.86, 5, 15),
 }
 
+# Default white acceleration of the filters (EKF, PF), m/s^2: a static target needs almost none
+# (1e-5 keeps the EKF's steady state at 0.5 m on the paper's task, 0.85 m at 1e-4); for moving
+# targets 1e-4 m/s^2 was the best of 1e-5..3e-4 on the easy and medium presets.
+FILTER_ACCEL_STATIC_MPS2 = 1e-5
+FILTER_ACCEL_MOVING_MPS2 = 1e-4
+
 # Error thresholds e_th of the paper's reward tests (section V-B), in metres.
 REWARD_PRESETS: dict[str, dict[str, Any]] = {
     "test1": {"error_threshold_m": 0.0},
@@ -80,7 +86,9 @@ class TrackingConfig:
     # Which estimator (rostrack_mpe.estimators.ESTIMATORS): "ls" is the paper's; "ekf" and "pf"
     # are nearly-constant-velocity tracking filters for moving targets.
     estimator: str = "ls"
-    filter_accel_std_mps2: float = 0.01  # white-acceleration std of the filters' motion model
+    # White-acceleration std of the filters' motion model; None: FILTER_ACCEL_STATIC_MPS2 for a
+    # static target, FILTER_ACCEL_MOVING_MPS2 otherwise (measured, docs/performance.md).
+    filter_accel_std_mps2: float | None = None
     filter_speed_std_mps: float = 0.5  # prior std of each velocity component at initialisation
     filter_range_std_m: float | None = None  # range std the filters assume; None: from range_noise(_m)
     pf_particles: int = 2000  # particles per (env, target)
@@ -142,7 +150,8 @@ class TrackingConfig:
             _check_int(self, "ls_window", 4, 1_000_000)
         _check_float(self, "ls_min_isotropy", 0.0, 1.0)
         _check_choice(self, "estimator", tuple(ESTIMATORS))
-        _check_float(self, "filter_accel_std_mps2", 0.0, 10.0)
+        if self.filter_accel_std_mps2 is not None:
+            _check_float(self, "filter_accel_std_mps2", 0.0, 10.0)
         _check_float(self, "filter_speed_std_mps", 0.0, 100.0, low_open=True)
         if self.filter_range_std_m is not None:
             _check_float(self, "filter_range_std_m", 0.0, 10_000.0, low_open=True)
@@ -199,6 +208,14 @@ class TrackingConfig:
         from rostrack_mpe.estimators import estimator_class
 
         return estimator_class(self.estimator).has_velocity
+
+    @property
+    def filter_accel_mps2(self) -> float:
+        """The filters' white-acceleration std: ``filter_accel_std_mps2`` or the default for the motion."""
+        if self.filter_accel_std_mps2 is not None:
+            return self.filter_accel_std_mps2
+        static = self.target_preset is None and (self.target_motion == "static" or self.max_target_speed_mps == 0.0)
+        return FILTER_ACCEL_STATIC_MPS2 if static else FILTER_ACCEL_MOVING_MPS2
 
     @property
     def filter_range_std_km(self) -> float:

@@ -40,7 +40,7 @@ BAD_VALUES = {
     "ls_window": ([3, 0, -30, 30.0, True, "30", NAN], "an integer in [4, 1000000]"),
     "ls_min_isotropy": ([-1e-9, 1.5, True, NAN], "a number in [0.0, 1.0]"),
     "estimator": (["kalman", "LS", "", 0, None], "'ls', 'ekf', 'pf'"),
-    "filter_accel_std_mps2": ([-0.01, 11.0, True, "0.01", NAN], "a number in [0.0, 10.0]"),
+    "filter_accel_std_mps2": ([-0.01, 11.0, True, "0.01", NAN, math.inf], "a number in [0.0, 10.0]"),
     "filter_speed_std_mps": ([0.0, -0.5, 101.0, True, "0.5", NAN], "a number in (0.0, 100.0]"),
     "filter_range_std_m": ([0.0, -1.0, 20_000.0, True, "1", NAN], "a number in (0.0, 10000.0]"),
     "pf_particles": ([0, 15, 2_000_000, 2000.0, True, "2000", NAN], "an integer in [16, 1000000]"),

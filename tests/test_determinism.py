@@ -27,6 +27,11 @@ CONFIGS = {
     },
     "yaw_noise_current_depths": {"yaw_noise_std_rad": 0.05, "max_current_mps": 0.3, "max_depth_m": 300.0},
     "reference": {"reward_form": "reference", "observation_layout": "reference", "max_range_km": 0.9},
+    "ekf_medium": {"estimator": "ekf", "target_preset": "medium"},
+    "pf_2x2_hard_dropouts": {
+        "estimator": "pf", "pf_particles": 64, "num_trackers": 2, "num_targets": 2, "target_preset": "hard",
+        "range_dropout": 0.2,
+    },  # fmt: skip
 }
 MAX_STEPS = 200
 RENDER_SIZE = 128  # small frames keep the suite fast; drawing is the same code at any size
@@ -257,7 +262,9 @@ def _rollout(venv, actions):
     return out
 
 
-@pytest.mark.parametrize("name", ["1x1", "levy_dropouts_max_range", "yaw_noise_current_depths"])
+@pytest.mark.parametrize(
+    "name", ["1x1", "levy_dropouts_max_range", "yaw_noise_current_depths", "ekf_medium", "pf_2x2_hard_dropouts"]
+)
 def test_vector_snapshot_replays_exactly(name):
     """get_state/set_state: the continuation after a restore is the one after the snapshot.
 

@@ -15,6 +15,13 @@ CONFIGS = {
     "uniform_noise": {"range_noise": "uniform"},
     "reference_reward": {"reward_form": "reference", "observation_layout": "reference", "max_range_km": 0.9},
     "current_yaw_noise_depths": {"max_current_mps": 0.3, "yaw_noise_std_rad": 0.05, "max_depth_m": 300.0},
+    "ekf_easy": {"estimator": "ekf", "target_preset": "easy"},
+    "ekf_3x2_medium": {"estimator": "ekf", "target_preset": "medium", "num_trackers": 3, "num_targets": 2},
+    "pf_hard": {"estimator": "pf", "pf_particles": 128, "target_preset": "hard"},
+    "pf_2x2_expert_reference": {
+        "estimator": "pf", "pf_particles": 64, "target_preset": "expert", "num_trackers": 2, "num_targets": 2,
+        "observation_layout": "reference",
+    },  # fmt: skip
 }
 
 
