@@ -143,12 +143,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("bench", help="environment and learner throughput tables; `bench learn`: wall time to a good policy", description="`rostrack bench`: env-steps/s of the PettingZoo and vector envs (and learner updates/s if scripts/bench_learner.py exists). `rostrack bench learn`: train a config (default: fast) and evaluate it every few minutes of training wall time against the predefined path on paired states.")
-    p.add_argument("what", nargs="?", choices=("throughput", "learn"), default="throughput", help="throughput tables (default) or the learning-speed table")
+    p.add_argument("what", nargs="?", choices=("throughput", "learn", "estimators", "tracking"), default="throughput", help="throughput tables (default), the learning-speed table, estimator speed (`estimators`: env-steps/s per estimator and particle count, and the particles-vs-error curve), or moving-target accuracy (`tracking`)")
     p.add_argument("--config", default="fast", help="bench learn: the run config to train (default fast)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="bench learn: override a config value (repeatable)")
     p.add_argument("--minutes", type=float, default=30.0, help="bench learn: training wall-time budget (default 30)")
     p.add_argument("--eval-every", type=float, default=5.0, help="bench learn: minutes of training between evaluations (default 5)")
-    p.add_argument("--episodes", type=int, default=100, help="bench learn: evaluation episodes (default 100)")
+    p.add_argument("--episodes", type=int, default=None, help="evaluation episodes (bench learn: default 100; tracking: 1000; estimators' particle curve: 300)")
+    p.add_argument("--presets", default="static,easy,medium,hard,expert", help="bench tracking: comma-separated target presets ('static' for none)")
+    p.add_argument("--estimators", default="ls,ekf,pf", help="bench tracking: comma-separated estimators")
+    p.add_argument("--paths", default="predefined", help="bench tracking: comma-separated baseline paths")
+    p.add_argument("--populations", default="1x1", help="bench tracking: comma-separated trackers x targets, e.g. 1x1,3x3")
+    p.add_argument("--noise-m", type=float, default=1.0, help="bench tracking: range noise sigma in metres (default 1)")
     p.add_argument("--learner", choices=("ours", "sb3", "both"), default="ours", help="bench learn: our learner (default), Stable-Baselines3's SAC on the Gymnasium face for the same budget (bench extra), or both")
     p.add_argument("--save-dir", default=None, help="bench learn: keep the policy of every row in this folder")
     p.add_argument("--quick", action="store_true", help="short timings, small batches (for a smoke test)")
@@ -341,6 +346,48 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_tracking(args: argparse.Namespace) -> str:
+    """`bench estimators` and `bench tracking` (experiments.tracking_bench)."""
+    from experiments import tracking_bench
+    from rostrack_mpe.config import TARGET_PRESETS
+    from rostrack_mpe.estimators import ESTIMATORS
+
+    if args.episodes is not None and args.episodes < 1:
+        raise UserError(f"--episodes={args.episodes} is invalid; allowed: an integer >= 1")
+    if args.what == "estimators":
+        quick = args.quick
+        speed = tracking_bench.speed_table(0.05 if quick else 1.0, (64,) if quick else tracking_bench.SPEED_BATCHES, (250, 1000) if quick else tracking_bench.PARTICLE_COUNTS)
+        print(speed, flush=True)
+        curve = tracking_bench.particle_curve((250, 1000) if quick else tracking_bench.PARTICLE_COUNTS, episodes=args.episodes or (20 if quick else 300), min_time_s=0.05 if quick else 1.0)
+        return f"## Estimator speed\n\n{speed}\n## Particles vs error vs speed\n\n{curve}"
+    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
+    bad = [p for p in presets if p != "static" and p not in TARGET_PRESETS]
+    if bad:
+        raise UserError(f"--presets {bad} unknown; allowed: static, {', '.join(TARGET_PRESETS)}")
+    estimators = [e.strip() for e in args.estimators.split(",") if e.strip()]
+    bad = [e for e in estimators if e not in ESTIMATORS]
+    if bad:
+        raise UserError(f"--estimators {bad} unknown; allowed: {', '.join(ESTIMATORS)}")
+    paths = [p.strip() for p in args.paths.split(",") if p.strip()]
+    bad = [p for p in paths if p not in BASELINES]
+    if bad:
+        raise UserError(f"--paths {bad} unknown; allowed: {', '.join(BASELINES)}")
+    populations = []
+    for item in args.populations.split(","):
+        try:
+            n, m = (int(v) for v in item.lower().split("x"))
+        except ValueError:
+            raise UserError(f"--populations {item!r} is invalid; allowed: trackers x targets such as 1x1 or 3x3") from None
+        populations.append((n, m))
+    if not (0.0 <= args.noise_m < math.inf):
+        raise UserError(f"--noise-m={args.noise_m} is invalid; allowed: a finite number >= 0")
+    table, _ = tracking_bench.accuracy_table(
+        [None if p == "static" else p for p in presets], estimators, paths, populations,
+        episodes=args.episodes or 1000, range_noise_m=args.noise_m,
+    )  # fmt: skip
+    return f"## Moving-target accuracy\n\nCommand: `rostrack bench tracking --presets {args.presets} --estimators {args.estimators} --paths {args.paths} --populations {args.populations} --noise-m {args.noise_m:g} --episodes {args.episodes or 1000}`.\n\n{table}"
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from experiments import bench
 
@@ -356,7 +403,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if not (0 < args.minutes < math.inf and 0 < args.eval_every < math.inf) or args.episodes < 1:
             raise UserError("--minutes and --eval-every must be finite numbers > 0 and --episodes an integer >= 1")
         cfg = load_config(args.config, overrides=args.set)
-        text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes, learners=args.learner, save_dir=args.save_dir)
+        text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes or 100, learners=args.learner, save_dir=args.save_dir)
+    elif args.what in ("estimators", "tracking"):
+        text = _bench_tracking(args)
     else:
         text = bench.run_bench(quick=args.quick, learners=not args.no_learners)
         print(text)  # bench learn prints its rows as they are measured

@@ -35,6 +35,7 @@ WINDOWS: dict[str, tuple[int, int]] = {
     "steps 126-200": (126, 200),
 }
 DEFAULT_EVAL_SEED = 1_000_000
+LOST_THRESHOLD_M = 50.0  # a target whose error is above this at the last step is lost
 
 
 @dataclass
@@ -51,6 +52,12 @@ class EvaluationResult:
     wall_s: float = 0.0
     trajectories: dict[str, np.ndarray] | None = None  # tracker [E,T+1,N,2], estimate/target [E,T+1,M,2] km
     meta: dict[str, Any] = field(default_factory=dict)
+    final_target_errors: np.ndarray | None = None  # [episodes, M] metres per target after the last step
+
+    def lost_fraction(self, threshold_m: float = LOST_THRESHOLD_M) -> float:
+        """Fraction of targets (over episodes x targets) whose final error exceeds ``threshold_m``."""
+        final = self.errors[:, -1:] if self.final_target_errors is None else self.final_target_errors
+        return float(np.mean(final > threshold_m))
 
     @property
     def episodes(self) -> int:
@@ -99,6 +106,7 @@ def evaluate_policy(
     first_term = np.zeros(episodes, dtype=np.int64)
     returns = np.zeros(episodes)
     n, m = config.num_trackers, config.num_targets
+    final_target = np.zeros((episodes, m))
     traj = None
     if keep:
         traj = {
@@ -139,6 +147,7 @@ def evaluate_policy(
             first_term[start : start + b][now] = t + 1
             done_any |= term[:, 0]
             record_state(t + 1, info)
+        final_target[start : start + b] = info["error_m"]
         terminated[start : start + b] = done_any
         venv.close()
     return EvaluationResult(
@@ -151,6 +160,7 @@ def evaluate_policy(
         seed=seed,
         wall_s=time.perf_counter() - start_time,
         trajectories=traj,
+        final_target_errors=final_target,
         meta={"depth_m": config.depth_m, "ls_window": config.ls_window},
     )
 

@@ -32,9 +32,9 @@ TARGET_PRESETS: dict[str, tuple[float, float, int, int]] = {
 }
 
 # Default white acceleration of the filters (EKF, PF), m/s^2: a static target needs almost none
-# (1e-5 keeps the EKF's steady state at 0.5 m on the paper's task, 0.85 m at 1e-4); for moving
+# (at 1e-6 the EKF's steady state on the paper's task is 0.30 m, 0.49 m at 1e-5); for moving
 # targets 1e-4 m/s^2 was the best of 1e-5..3e-4 on the easy and medium presets.
-FILTER_ACCEL_STATIC_MPS2 = 1e-5
+FILTER_ACCEL_STATIC_MPS2 = 1e-6
 FILTER_ACCEL_MOVING_MPS2 = 1e-4
 
 # Error thresholds e_th of the paper's reward tests (section V-B), in metres.

@@ -13,8 +13,9 @@
 - per tracker (one colour each, ``TRACKER_COLOURS``): a fading trail of the episode, a triangle
   pointing along its heading, and faint circles of the planar ranges it measured this step;
 - per target (one colour each, ``TARGET_COLOURS``): the true position as a filled disc (and its
-  path if it moves) and, once the LS estimator has one, the estimate as a cross in a darker shade
-  joined to the truth by a thin line;
+  path if it moves) and, once the estimator has one, the estimate as a cross in a darker shade
+  joined to the truth by a thin line, its 95% covariance ellipse (``ELLIPSE_SIGMAS``) and, for a
+  particle filter, up to ``MAX_DRAWN_PARTICLES`` of its particles as dots;
 - the step count and the estimation error of each target (top left).
 
 A frame is a pure function of the recorded trail and the world's current state: no randomness,
@@ -71,6 +72,9 @@ TARGET_COLOURS = (
 )
 _NICE_LENGTHS_M = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, 20_000, 50_000, 100_000)
 _FADE_CHUNKS = 8
+ELLIPSE_SIGMAS = math.sqrt(-2.0 * math.log(0.05))  # 2.45: the 95% contour of a 2-D Gaussian
+MAX_DRAWN_PARTICLES = 400
+_ELLIPSE_POINTS = 48
 _MAX_PIXEL = 1.0e5  # far-away points are clamped here so pygame never sees huge coordinates
 
 
@@ -100,10 +104,13 @@ class _Snapshot(NamedTuple):
     ranges: np.ndarray  # [N, M] km, -1 if missing
     estimate: np.ndarray  # [M, 2] km
     has_estimate: np.ndarray  # [M] bool
+    covariance: np.ndarray  # [M, 2, 2] km^2
+    samples: np.ndarray | None  # [M, K, 2] km: particles to draw (particle filters), else None
 
 
 def _snapshot(world: Any) -> _Snapshot:
     s, est = world.state, world.estimator
+    samples = est.display_samples(0, MAX_DRAWN_PARTICLES)
     return _Snapshot(
         tracker_pos=np.array(s.tracker_pos[0], dtype=np.float64),
         heading=np.array(s.heading[0], dtype=np.float64),
@@ -112,6 +119,8 @@ def _snapshot(world: Any) -> _Snapshot:
         ranges=np.array(s.ranges[0], dtype=np.float64),
         estimate=np.array(est.position[0], dtype=np.float64),
         has_estimate=np.array(est.has_estimate[0], dtype=bool),
+        covariance=np.array(est.covariance()[0], dtype=np.float64),
+        samples=None if samples is None else np.array(samples, dtype=np.float64),
     )
 
 
@@ -310,11 +319,19 @@ class TrackingRenderer:
                     if r >= 0 and 1.0 <= radius <= 4 * self.size:
                         pygame.draw.circle(canvas, shade, tracker_px[i].tolist(), radius, 1)
 
-        # Estimates: a cross joined to the true target, only once the LS has one.
+        # Estimates: particles, the 95% ellipse, and a cross joined to the true target, once there is one.
         c = self._cross_px
         for j in range(m):
             if not snap.has_estimate[j]:
                 continue
+            light = _blend(BACKGROUND, target_colour(j), 0.55)
+            if snap.samples is not None:
+                for x, y in self.to_pixels(snap.samples[j]):
+                    if self._inside(x, y):
+                        canvas.set_at((int(x), int(y)), light)
+            outline = self._ellipse_px(snap.estimate[j], snap.covariance[j])
+            if outline is not None:
+                pygame.draw.lines(canvas, light, True, outline.tolist(), 1)
             ex, ey = estimate_px[j]
             pygame.draw.line(canvas, _blend(BACKGROUND, target_colour(j), 0.5), (ex, ey), target_px[j].tolist(), 1)
             colour = estimate_colour(j)
@@ -354,6 +371,19 @@ class TrackingRenderer:
         errors = np.hypot(*(snap.estimate - snap.target_pos).T) * 1000.0
         parts = [f"{e:.0f} m" if known else "-" for e, known in zip(errors, snap.has_estimate)]
         canvas.blit(self._text("error " + ", ".join(parts)), (margin, margin + line.get_height() + 2))
+
+    def _ellipse_px(self, centre_km: np.ndarray, cov_km2: np.ndarray) -> np.ndarray | None:
+        """Pixel outline of the ELLIPSE_SIGMAS contour of ``cov_km2`` around ``centre_km``, or None
+        when it is under two pixels across or not a finite covariance."""
+        if not np.isfinite(cov_km2).all():
+            return None
+        values, vectors = np.linalg.eigh(0.5 * (cov_km2 + cov_km2.T))
+        axes = ELLIPSE_SIGMAS * np.sqrt(np.maximum(values, 0.0))
+        if axes.max() * self.scale_px_per_km < 1.0:
+            return None
+        angle = np.linspace(0.0, 2.0 * math.pi, _ELLIPSE_POINTS, endpoint=False)
+        circle = np.stack((np.cos(angle) * axes[0], np.sin(angle) * axes[1]), axis=1)
+        return self.to_pixels(centre_km + circle @ vectors.T)
 
     def _inside(self, x: float, y: float) -> bool:
         return 0.0 <= x < self.size and 0.0 <= y < self.size

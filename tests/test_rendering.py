@@ -258,3 +258,31 @@ def test_frames_are_fast():
     env.close()
     # Typically ~1-2 ms at 512 px; the bound is loose so a busy CI machine does not flake.
     assert np.median(times) < 0.02, f"median frame time {1000 * np.median(times):.1f} ms"
+
+
+def test_covariance_ellipse_is_the_95_percent_contour():
+    renderer = TrackingRenderer(TrackingConfig(), "rgb_array")
+    sigma_x, sigma_y = 0.1, 0.05  # km
+    outline = renderer._ellipse_px(np.array([0.0, 0.0]), np.diag([sigma_x**2, sigma_y**2]))
+    centre = renderer.to_pixels(np.zeros(2))
+    extent = np.abs(outline - centre).max(axis=0) / renderer.scale_px_per_km
+    np.testing.assert_allclose(extent, [rendering.ELLIPSE_SIGMAS * sigma_x, rendering.ELLIPSE_SIGMAS * sigma_y], rtol=0.01)
+    assert renderer._ellipse_px(np.zeros(2), np.diag([1e-9, 1e-9])) is None  # under a pixel: not drawn
+    assert renderer._ellipse_px(np.zeros(2), np.full((2, 2), np.nan)) is None
+
+
+def test_filter_estimate_is_drawn_with_its_ellipse():
+    env = tracking_v0.parallel_env(render_mode="rgb_array", estimator="ekf", target_preset="medium")
+    env.reset(seed=3)
+    for _ in range(3):
+        env.step(_circle_actions(env, 1.0))
+    est = env.world.estimator
+    assert est.has_estimate[0, 0]
+    frame = env.render()
+    light = rendering._blend(rendering.BACKGROUND, rendering.target_colour(0), 0.55)
+    probe = TrackingRenderer(env.config, "rgb_array")
+    outline = probe._ellipse_px(est.position[0, 0], est.covariance()[0, 0])
+    assert outline is not None
+    on_outline = sum(_colour_near(frame, point, light, radius=1) for point in outline[::6])
+    assert on_outline >= len(outline[::6]) // 2
+    env.close()

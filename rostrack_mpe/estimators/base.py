@@ -12,7 +12,8 @@ ranges of one target in one update. Everything else reads its arrays:
   ``has_velocity`` says whether the model has one);
 - ``has_estimate`` [B, M] bool, ``degenerate`` [B, M] bool (this step's update could not be used:
   collinear LS geometry, a gated EKF innovation, collapsed particle weights);
-- ``covariance()`` [B, M, 2, 2] km^2: the position uncertainty, for the renderer and observation;
+- ``covariance()`` [B, M, 2, 2] km^2: the position uncertainty, for the renderer and observation
+  (``display_samples`` optionally gives points to draw, e.g. particles);
 - ``num_points()`` [B, M]: ranges the estimate currently rests on;
 - ``state_arrays()``: the live arrays that define the estimator, which the vector env's
   ``get_state``/``set_state`` copy, so kill-and-resume is bit-identical.
@@ -71,6 +72,11 @@ class Estimator:
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The live arrays that define this estimator (copied by ``get_state``, written by ``set_state``)."""
         return {k: v for k, v in vars(self).items() if isinstance(v, np.ndarray) and not k.startswith("_")}
+
+    def display_samples(self, row: int, count: int) -> np.ndarray | None:
+        """Up to ``count`` points per target [M, K, 2] km that picture the belief of env ``row``
+        (a particle filter's particles), or None (the renderer then draws the covariance only)."""
+        return None
 
     def spread_km(self) -> np.ndarray:
         """sqrt(trace of the position covariance) [B, M] km: one number for 'how unsure'."""

@@ -1,0 +1,155 @@
+"""Moving-target benchmarks: estimator speed (``rostrack bench estimators``) and tracking accuracy
+(``rostrack bench tracking``), the tables of docs/performance.md "Moving targets".
+
+Speed: vector-env env-steps/s (1 tracker, 1 target, fixed random actions, auto-reset on) for each
+estimator at several batch sizes, the particle filter at several particle counts, and each one's
+ratio to the LS env at the same B, measured in the same run. The public peer's particle filter is
+quoted beside them as a reference figure (not measured here; issue 10).
+
+Accuracy: the paper's protocol (``experiments.evaluation``, paired episodes from seed 1,000,000)
+for every (preset, population, estimator, path): the steady-state (steps 126-200) pooled IQM, the
+mean of the per-step IQMs over the same window, steps 3-75, and the fraction of targets lost
+(error above 50 m after the last step), with the termination rate (collisions included).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+from experiments import metrics
+from experiments.evaluation import LOST_THRESHOLD_M, evaluate_policy
+
+# The public peer's 5000-particle filter (JAX, one vehicle-target pair) on this 2-core machine type,
+# as issue 10 reports it: about 300 env-steps/s at B = 64, its LS about 650x faster.
+PEER_PF_STEPS_PER_S_B64 = 300.0
+SPEED_BATCHES = (64, 4096)
+PARTICLE_COUNTS = (250, 500, 1000, 2000, 5000)
+
+
+def env_rate(config: Any, num_envs: int, min_time_s: float = 1.0) -> float:
+    """Env-steps/s of ``vector_env(num_envs, config)`` with auto-reset on, after a warm-up."""
+    from rostrack_mpe import tracking_v0
+
+    venv = tracking_v0.vector_env(num_envs, config)
+    venv.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (8, num_envs, config.num_trackers, 1))
+    for k in range(5):
+        venv.step(actions[k % 8])
+    iters, start = 0, time.perf_counter()
+    while True:
+        venv.step(actions[iters % 8])
+        iters += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= min_time_s and iters >= 3:
+            return num_envs * iters / elapsed
+
+
+def speed_table(
+    min_time_s: float = 1.0, batches: Sequence[int] = SPEED_BATCHES, particles: Sequence[int] = PARTICLE_COUNTS,
+    preset: str = "medium",
+) -> str:  # fmt: skip
+    """Markdown table of env-steps/s per estimator (and particle count) and B, with the LS ratio."""
+    from rostrack_mpe import TrackingConfig
+
+    base = TrackingConfig(target_preset=preset)
+    cases = [("ls", {}), ("ekf", {})] + [("pf", {"pf_particles": p}) for p in particles]
+    lines = [
+        f"Vector env, 1 tracker / 1 target, `target_preset={preset}`, auto-reset on "
+        f"(command: `rostrack bench estimators`).",
+        "",
+        "| estimator | particles | B | env-steps/s | x LS env |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for b in batches:
+        ls_rate = None
+        for name, extra in cases:
+            rate = env_rate(base.replace(estimator=name, **extra), b, min_time_s)
+            ls_rate = rate if name == "ls" else ls_rate
+            p = extra.get("pf_particles", "")
+            lines.append(f"| {name} | {p} | {b} | {rate:,.0f} | {rate / ls_rate:.3f} |")
+    lines.append(
+        f"| public peer PF (JAX; quoted, not measured here) | 5000 | 64 | ~{PEER_PF_STEPS_PER_S_B64:,.0f} | ~1/650 |"
+    )
+    return "\n".join(lines) + "\n"
+
+
+def evaluate_row(config: Any, path: str, episodes: int) -> dict[str, Any]:
+    """One accuracy row: ``path`` (a baseline name) flown on ``config`` for ``episodes`` episodes."""
+    from experiments.policies import resolve_policy
+
+    policy = resolve_policy(path).make(config)
+    start = time.perf_counter()
+    result = evaluate_policy(policy, config, episodes=episodes, steps=200, batch_size=min(episodes, 1000), name=path)
+    steady = metrics.window(result.errors, 126, 200)
+    return {
+        "steady_iqm": metrics.iqm(steady),
+        "steady_mean_step_iqm": float(np.mean(metrics.per_step_stats(steady)["iqm"])),
+        "early_iqm": metrics.iqm(metrics.window(result.errors, 3, 75)),
+        "lost": result.lost_fraction(LOST_THRESHOLD_M),
+        "terminated": float(result.terminated.mean()),
+        "wall_s": time.perf_counter() - start,
+        "errors": result.errors,
+    }
+
+
+def accuracy_table(
+    presets: Sequence[str | None], estimators: Sequence[str], paths: Sequence[str],
+    populations: Sequence[tuple[int, int]] = ((1, 1),), episodes: int = 1000, range_noise_m: float = 1.0,
+    overrides: dict[str, Any] | None = None,
+) -> tuple[str, list[dict[str, Any]]]:  # fmt: skip
+    """Markdown table of tracking accuracy for every (preset, N x M, estimator, path)."""
+    from rostrack_mpe import TrackingConfig
+
+    lines = [
+        f"{episodes} paired episodes (seed 1,000,000), range noise sigma {range_noise_m:g} m; IQM errors in m; "
+        f"lost: targets with error > {LOST_THRESHOLD_M:g} m after step 200.",
+        "",
+        "| preset | N x M | estimator | path | IQM 126-200 | mean of per-step IQMs 126-200 | IQM 3-75 | lost | terminated |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|",
+    ]
+    rows = []
+    for preset in presets:
+        for n, m in populations:
+            for estimator in estimators:
+                cfg = TrackingConfig(
+                    target_preset=preset, num_trackers=n, num_targets=m, estimator=estimator,
+                    range_noise_m=range_noise_m, **(overrides or {}),
+                )  # fmt: skip
+                for path in paths:
+                    row = {"preset": preset or "static", "population": f"{n} x {m}", "estimator": estimator, "path": path}
+                    row.update(evaluate_row(cfg, path, episodes))
+                    rows.append(row)
+                    line = (
+                        f"| {row['preset']} | {row['population']} | {estimator} | {path} | {row['steady_iqm']:.2f} | "
+                        f"{row['steady_mean_step_iqm']:.2f} | {row['early_iqm']:.2f} | {row['lost']:.1%} | {row['terminated']:.1%} |"
+                    )
+                    print(line, flush=True)
+                    lines.append(line)
+    return "\n".join(lines) + "\n", rows
+
+
+def particle_curve(
+    particles: Sequence[int] = PARTICLE_COUNTS, preset: str = "medium", path: str = "predefined", episodes: int = 300,
+    num_envs: int = 64, min_time_s: float = 1.0,
+) -> str:  # fmt: skip
+    """Markdown table: particles vs steady-state error vs env-steps/s of the particle filter."""
+    from rostrack_mpe import TrackingConfig
+
+    lines = [
+        f"Particle filter, `target_preset={preset}`, path `{path}`, {episodes} paired episodes; speed at B = {num_envs} "
+        "(command: `rostrack bench estimators`).",
+        "",
+        "| particles | IQM 126-200 (m) | lost | env-steps/s |",
+        "|---:|---:|---:|---:|",
+    ]
+    for p in particles:
+        cfg = TrackingConfig(target_preset=preset, estimator="pf", pf_particles=p)
+        row = evaluate_row(cfg, path, episodes)
+        rate = env_rate(cfg, num_envs, min_time_s)
+        line = f"| {p} | {row['steady_iqm']:.2f} | {row['lost']:.1%} | {rate:,.0f} |"
+        print(line, flush=True)
+        lines.append(line)
+    return "\n".join(lines) + "\n"
