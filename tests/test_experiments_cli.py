@@ -271,3 +271,30 @@ def test_bench_learn_prints_a_finite_table_and_keeps_each_rows_policy(tmp_path):
 
 def test_bench_learn_rejects_a_bad_budget(tmp_path):
     assert_user_error(rostrack("bench", "learn", "--minutes", "0", cwd=tmp_path), "--minutes")
+
+
+def test_bench_tracking_prints_a_finite_table(tmp_path):
+    out = tmp_path / "tracking.md"
+    proc = rostrack("bench", "tracking", "--presets", "static,medium", "--estimators", "ls,ekf", "--episodes", "6",
+                    "--out", out, cwd=tmp_path)  # fmt: skip
+    assert_ok(proc)
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| static") or line.startswith("| medium")]
+    assert len(rows) == 4
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert all(np.isfinite(float(c)) for c in cells[4:7]), row
+        assert cells[7].endswith("%") and cells[8].endswith("%")
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--presets", "fast"], "--presets ['fast'] unknown"),
+        (["--estimators", "kalman"], "--estimators ['kalman'] unknown"),
+        (["--paths", "spiral"], "--paths ['spiral'] unknown"),
+        (["--populations", "3by3"], "--populations '3by3' is invalid"),
+        (["--episodes", "0"], "--episodes=0 is invalid"),
+    ],
+)
+def test_bench_tracking_rejects_bad_arguments_in_one_line(tmp_path, args, fragment):
+    assert_user_error(rostrack("bench", "tracking", *args, cwd=tmp_path), fragment)
