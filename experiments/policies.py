@@ -8,7 +8,9 @@ the policy for the env config it will be evaluated on.
 Accepted specs, tried in this order:
 
 1. a baseline name: ``predefined`` (``rostrack_mpe.policies.PredefinedPath``), ``reference-orbit``
-   (``ReferenceOrbit``), ``straight`` (``StraightRun``);
+   (``ReferenceOrbit``), ``straight`` (``StraightRun``), ``lead`` (``LeadPath``, for moving targets
+   with a velocity-carrying estimator), ``assignment`` (``AssignmentPath``, several trackers and
+   targets);
 2. a path to a run folder (``runs/<name>``, holding ``config.toml`` and ``checkpoints/``), or to a
    checkpoint file inside one (``runs/<name>/checkpoints/final.pt``);
 3. the name of a shipped policy (a folder under ``experiments/checkpoints/``, same layout as a
@@ -86,9 +88,15 @@ class LearnedPolicy:
 
 
 def baseline(name: str, config: Any) -> Any:
-    from rostrack_mpe.policies import PredefinedPath, ReferenceOrbit, StraightRun
+    from rostrack_mpe.policies import AssignmentPath, LeadPath, PredefinedPath, ReferenceOrbit, StraightRun
 
-    classes = {"predefined": PredefinedPath, "reference-orbit": ReferenceOrbit, "straight": StraightRun}
+    classes = {
+        "predefined": PredefinedPath,
+        "reference-orbit": ReferenceOrbit,
+        "straight": StraightRun,
+        "lead": LeadPath,
+        "assignment": AssignmentPath,
+    }
     policy = classes[name](config)
     policy.name = name
     return policy
