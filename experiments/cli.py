@@ -145,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="environment and learner throughput tables; `bench learn`: wall time to a good policy", description="`rostrack bench`: env-steps/s of the PettingZoo and vector envs (and learner updates/s if scripts/bench_learner.py exists). `rostrack bench learn`: train a config (default: fast) and evaluate it every few minutes of training wall time against the predefined path on paired states.")
     p.add_argument("what", nargs="?", choices=("throughput", "learn", "estimators", "tracking"), default="throughput", help="throughput tables (default), the learning-speed table, estimator speed (`estimators`: env-steps/s per estimator and particle count, and the particles-vs-error curve), or moving-target accuracy (`tracking`)")
     p.add_argument("--config", default="fast", help="bench learn: the run config to train (default fast)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="bench learn: override a config value (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="bench learn: override a config value; bench tracking: an env.KEY=VALUE override of every row's env (repeatable)")
     p.add_argument("--minutes", type=float, default=30.0, help="bench learn: training wall-time budget (default 30)")
     p.add_argument("--eval-every", type=float, default=5.0, help="bench learn: minutes of training between evaluations (default 5)")
     p.add_argument("--episodes", type=int, default=None, help="evaluation episodes (bench learn: default 100; tracking: 1000; estimators' particle curve: 300)")
@@ -381,11 +381,25 @@ def _bench_tracking(args: argparse.Namespace) -> str:
         populations.append((n, m))
     if not (0.0 <= args.noise_m < math.inf):
         raise UserError(f"--noise-m={args.noise_m} is invalid; allowed: a finite number >= 0")
+    from experiments.config import parse_override
+    from rostrack_mpe import TrackingConfig
+
+    overrides = {}
+    for item in args.set:
+        parts, value = parse_override(item)
+        if parts[0] != "env" or len(parts) != 2:
+            raise UserError(f"--set {item!r}: bench tracking takes env.KEY=VALUE overrides only")
+        overrides[parts[1]] = value
+    try:
+        TrackingConfig.from_dict(overrides)
+    except ValueError as exc:
+        raise UserError(f"--set: {exc}") from None
     table, _ = tracking_bench.accuracy_table(
         [None if p == "static" else p for p in presets], estimators, paths, populations,
-        episodes=args.episodes or 1000, range_noise_m=args.noise_m,
+        episodes=args.episodes or 1000, range_noise_m=args.noise_m, overrides=overrides,
     )  # fmt: skip
-    return f"## Moving-target accuracy\n\nCommand: `rostrack bench tracking --presets {args.presets} --estimators {args.estimators} --paths {args.paths} --populations {args.populations} --noise-m {args.noise_m:g} --episodes {args.episodes or 1000}`.\n\n{table}"
+    sets = "".join(f" --set '{item}'" for item in args.set)
+    return f"## Moving-target accuracy\n\nCommand: `rostrack bench tracking --presets {args.presets} --estimators {args.estimators} --paths {args.paths} --populations {args.populations} --noise-m {args.noise_m:g} --episodes {args.episodes or 1000}{sets}`.\n\n{table}"
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
