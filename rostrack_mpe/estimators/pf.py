@@ -41,7 +41,10 @@ position spread ``sqrt(trace cov)`` is at most ``LOCALISED_SPREAD_KM`` and at mo
 images round a tracker are wide as seen from it, however small: their mean would sit on the
 tracker). From then on ``position`` and ``velocity`` are the weighted means. Before the first
 localised cloud ``position`` is tracker 0's position (as for the LS); after a collapse the
-previous estimate is held until the restarted cloud is localised again. ``num_points`` counts the
+previous estimate is held until the restarted cloud is localised again, by the spread bound
+alone (the restart arc near the old estimate already excludes the mirror image; with the angle
+bound too, medium lost 12.5% of its targets at step 200 instead of 9.0%, mostly to turns in the
+last 25 steps whose restarted cloud was not yet re-localised). ``num_points`` counts the
 ranges since the cloud (re)started.
 
 Numbers: particles and weights are float32 (twice the SIMD width of float64, half the memory
@@ -593,9 +596,10 @@ def pf_update(
                 cov[b, m, 0, 1] = cov[b, m, 1, 0] = moments[5]
                 cov[b, m, 1, 1] = moments[6]
                 if not localised[b, m] and points[b, m] >= min_points:
-                    localised[b, m] = _is_localised(
-                        observers[b], anchor[b, m], moments, localised_spread, localised_angle
-                    )
+                    # A cloud restarted after a collapse lies on an arc near the old estimate, which
+                    # already excludes the mirror image: it needs the spread bound only.
+                    angle = localised_angle if not has_estimate[b, m] else math.inf
+                    localised[b, m] = _is_localised(observers[b], anchor[b, m], moments, localised_spread, angle)
                 if localised[b, m]:
                     position[b, m, 0] = anchor[b, m, 0] + moments[0]
                     position[b, m, 1] = anchor[b, m, 1] + moments[1]
