@@ -196,6 +196,15 @@ def _check_real(name: str, value: object, low: float, high: float = math.inf, or
         raise ValueError(f"{name}={value!r} is invalid; allowed: {interval}{' or None' if or_none else ''}")
 
 
+def _checked_mask(mask: np.ndarray, b: int, n: int) -> np.ndarray | None:
+    """A ``reset`` mask as bool [B] or [B, N] for a state of B envs x N trackers; None when it is
+    for another batch size (the stateful policy then starts afresh)."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim not in (1, 2) or mask.shape[1:] not in ((), (n,)):
+        raise ValueError(f"reset mask has shape {mask.shape}; expected (B,) or (B, {n})")
+    return mask if mask.shape[0] == b else None
+
+
 # --------------------------------------------------------------------------- base class
 class _Policy:
     """Shared call conventions: batch ``__call__``, one-env ``act_dict``, ``reset``."""
@@ -428,11 +437,9 @@ class ReferenceOrbit(_Policy):
             self.step_count[:] = 0
             self.direction[:] = -1.0
             return
-        mask = np.asarray(mask, dtype=bool)
         b, n = self.step_count.shape
-        if mask.ndim not in (1, 2) or mask.shape[1:] not in ((), (n,)):
-            raise ValueError(f"reset mask has shape {mask.shape}; expected (B,) or (B, {n})")
-        if mask.shape[0] != b:
+        mask = _checked_mask(mask, b, n)
+        if mask is None:
             self.step_count = np.zeros((0, n), dtype=np.int64)  # another batch: the next call starts fresh
             self.direction = np.zeros((0, n))
             return
@@ -649,11 +656,8 @@ class AssignmentPath(_Policy):
         if mask is None:
             self.fresh[:] = True
             return
-        mask = np.asarray(mask, dtype=bool)
-        b, n = self.assignment.shape
-        if mask.ndim not in (1, 2) or mask.shape[1:] not in ((), (n,)):
-            raise ValueError(f"reset mask has shape {mask.shape}; expected (B,) or (B, {n})")
-        if mask.shape[0] != b:
+        mask = _checked_mask(mask, *self.assignment.shape)
+        if mask is None:
             self._resize(0)  # another batch: the next call starts fresh
             return
         self.fresh[mask if mask.ndim == 1 else mask.any(axis=1)] = True
