@@ -86,12 +86,19 @@ def mpe2_simple_spread_rate(min_time_s: float = 1.0) -> float | None:
 
 
 def vector_env_rate(num_envs: int, num_trackers: int, num_targets: int, autoreset: bool, min_time_s: float = 1.0) -> float:
+    from rostrack_mpe import TrackingConfig
+
+    return config_rate(TrackingConfig(num_trackers=num_trackers, num_targets=num_targets), num_envs, autoreset, min_time_s)
+
+
+def config_rate(config: Any, num_envs: int, autoreset: bool = True, min_time_s: float = 1.0) -> float:
+    """Env-steps/s of ``vector_env(num_envs, config)`` on fixed random actions, after a warm-up."""
     from rostrack_mpe import tracking_v0
 
-    venv = tracking_v0.vector_env(num_envs=num_envs, num_trackers=num_trackers, num_targets=num_targets, autoreset=autoreset)
+    venv = tracking_v0.vector_env(num_envs=num_envs, config=config, autoreset=autoreset)
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
-    acts = rng.uniform(-1, 1, size=(8, num_envs, num_trackers, 1)).astype(np.float32)
+    acts = rng.uniform(-1, 1, size=(8, num_envs, config.num_trackers, 1)).astype(np.float32)
     counter = [0]
 
     def once() -> None:

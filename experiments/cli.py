@@ -154,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--paths", default="predefined", help="bench tracking: comma-separated baseline paths")
     p.add_argument("--populations", default="1x1", help="bench tracking: comma-separated trackers x targets, e.g. 1x1,3x3")
     p.add_argument("--noise-m", type=float, default=1.0, help="bench tracking: range noise sigma in metres (default 1)")
+    p.add_argument("--reference", default=None, metavar="ESTIMATOR:PATH", help="bench tracking: the row every other row is compared with, per preset and population (default: the first estimator and path)")
     p.add_argument("--learner", choices=("ours", "sb3", "both"), default="ours", help="bench learn: our learner (default), Stable-Baselines3's SAC on the Gymnasium face for the same budget (bench extra), or both")
     p.add_argument("--save-dir", default=None, help="bench learn: keep the policy of every row in this folder")
     p.add_argument("--quick", action="store_true", help="short timings, small batches (for a smoke test)")
@@ -346,6 +347,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _choices(text: str, flag: str, allowed: Sequence[str]) -> list[str]:
+    """The comma-separated names of ``text``, each one of ``allowed``, else a one-line error."""
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    bad = [name for name in names if name not in allowed]
+    if bad:
+        raise UserError(f"{flag} {bad} unknown; allowed: {', '.join(allowed)}")
+    return names
+
+
 def _bench_tracking(args: argparse.Namespace) -> str:
     """`bench estimators` and `bench tracking` (experiments.tracking_bench)."""
     from experiments import tracking_bench
@@ -360,18 +370,14 @@ def _bench_tracking(args: argparse.Namespace) -> str:
         print(speed, flush=True)
         curve = tracking_bench.particle_curve((250, 1000) if quick else tracking_bench.PARTICLE_COUNTS, episodes=args.episodes or (20 if quick else 300), min_time_s=0.05 if quick else 1.0)
         return f"## Estimator speed\n\n{speed}\n## Particles vs error vs speed\n\n{curve}"
-    presets = [p.strip() for p in args.presets.split(",") if p.strip()]
-    bad = [p for p in presets if p != "static" and p not in TARGET_PRESETS]
-    if bad:
-        raise UserError(f"--presets {bad} unknown; allowed: static, {', '.join(TARGET_PRESETS)}")
-    estimators = [e.strip() for e in args.estimators.split(",") if e.strip()]
-    bad = [e for e in estimators if e not in ESTIMATORS]
-    if bad:
-        raise UserError(f"--estimators {bad} unknown; allowed: {', '.join(ESTIMATORS)}")
-    paths = [p.strip() for p in args.paths.split(",") if p.strip()]
-    bad = [p for p in paths if p not in BASELINES]
-    if bad:
-        raise UserError(f"--paths {bad} unknown; allowed: {', '.join(BASELINES)}")
+    presets = _choices(args.presets, "--presets", ("static", *TARGET_PRESETS))
+    estimators = _choices(args.estimators, "--estimators", tuple(ESTIMATORS))
+    paths = _choices(args.paths, "--paths", BASELINES)
+    reference = None
+    if args.reference is not None:
+        reference = tuple(part.strip() for part in args.reference.split(":"))
+        if len(reference) != 2 or reference[0] not in estimators or reference[1] not in paths:
+            raise UserError(f"--reference {args.reference!r} is invalid; allowed: ESTIMATOR:PATH from --estimators and --paths")
     populations = []
     for item in args.populations.split(","):
         try:
@@ -396,9 +402,9 @@ def _bench_tracking(args: argparse.Namespace) -> str:
         raise UserError(f"--set: {exc}") from None
     table, _ = tracking_bench.accuracy_table(
         [None if p == "static" else p for p in presets], estimators, paths, populations,
-        episodes=args.episodes or 1000, range_noise_m=args.noise_m, overrides=overrides,
+        episodes=args.episodes or 1000, range_noise_m=args.noise_m, overrides=overrides, reference=reference,
     )  # fmt: skip
-    sets = "".join(f" --set '{item}'" for item in args.set)
+    sets = "".join(f" --set '{item}'" for item in args.set) + (f" --reference {args.reference}" if args.reference else "")
     return f"## Moving-target accuracy\n\nCommand: `rostrack bench tracking --presets {args.presets} --estimators {args.estimators} --paths {args.paths} --populations {args.populations} --noise-m {args.noise_m:g} --episodes {args.episodes or 1000}{sets}`.\n\n{table}"
 
 

@@ -9,7 +9,9 @@ quoted beside them as a reference figure (not measured here; issue 10).
 Accuracy: the paper's protocol (``experiments.evaluation``, paired episodes from seed 1,000,000)
 for every (preset, population, estimator, path): the steady-state (steps 126-200) pooled IQM, the
 mean of the per-step IQMs over the same window, steps 3-75, and the fraction of targets lost
-(error above 50 m after the last step), with the termination rate (collisions included).
+(error above 50 m after the last step), with the termination rate (collisions included); then
+every row against a reference row under both IQMs and three probabilities of improvement, with a
+verdict only where they all agree.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from experiments import metrics
+from experiments.bench import config_rate
 from experiments.evaluation import LOST_THRESHOLD_M, evaluate_policy
 
 # The public peer's 5000-particle filter (JAX, one vehicle-target pair) on this 2-core machine type,
@@ -27,24 +30,6 @@ from experiments.evaluation import LOST_THRESHOLD_M, evaluate_policy
 PEER_PF_STEPS_PER_S_B64 = 300.0
 SPEED_BATCHES = (64, 4096)
 PARTICLE_COUNTS = (250, 500, 1000, 2000, 5000)
-
-
-def env_rate(config: Any, num_envs: int, min_time_s: float = 1.0) -> float:
-    """Env-steps/s of ``vector_env(num_envs, config)`` with auto-reset on, after a warm-up."""
-    from rostrack_mpe import tracking_v0
-
-    venv = tracking_v0.vector_env(num_envs, config)
-    venv.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (8, num_envs, config.num_trackers, 1))
-    for k in range(5):
-        venv.step(actions[k % 8])
-    iters, start = 0, time.perf_counter()
-    while True:
-        venv.step(actions[iters % 8])
-        iters += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= min_time_s and iters >= 3:
-            return num_envs * iters / elapsed
 
 
 def speed_table(
@@ -66,7 +51,7 @@ def speed_table(
     for b in batches:
         ls_rate = None
         for name, extra in cases:
-            rate = env_rate(base.replace(estimator=name, **extra), b, min_time_s)
+            rate = config_rate(base.replace(estimator=name, **extra), b, min_time_s=min_time_s)
             ls_rate = rate if name == "ls" else ls_rate
             p = extra.get("pf_particles", "")
             lines.append(f"| {name} | {p} | {b} | {rate:,.0f} | {rate / ls_rate:.3f} |")
@@ -98,11 +83,21 @@ def evaluate_row(config: Any, path: str, episodes: int) -> dict[str, Any]:
 def accuracy_table(
     presets: Sequence[str | None], estimators: Sequence[str], paths: Sequence[str],
     populations: Sequence[tuple[int, int]] = ((1, 1),), episodes: int = 1000, range_noise_m: float = 1.0,
-    overrides: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None, reference: tuple[str, str] | None = None,
 ) -> tuple[str, list[dict[str, Any]]]:  # fmt: skip
-    """Markdown table of tracking accuracy for every (preset, N x M, estimator, path)."""
+    """Markdown tables of tracking accuracy for every (preset, N x M, estimator, path), then every
+    row against the ``reference`` (estimator, path) of its preset and population (default: the
+    first estimator and path) under each metric (``comparison_line``)."""
     from rostrack_mpe import TrackingConfig
 
+    reference = reference or (estimators[0], paths[0])
+    cases = [
+        (preset, n, m, estimator, TrackingConfig(
+            target_preset=preset, num_trackers=n, num_targets=m, estimator=estimator,
+            range_noise_m=range_noise_m, **(overrides or {}),
+        ))  # fmt: skip
+        for preset in presets for n, m in populations for estimator in estimators
+    ]  # every config is validated before the first episode runs
     lines = [
         f"{episodes} paired episodes (seed 1,000,000), range noise sigma {range_noise_m:g} m; IQM errors in m; "
         f"lost: targets with error > {LOST_THRESHOLD_M:g} m after step 200.",
@@ -111,24 +106,58 @@ def accuracy_table(
         "|---|---|---|---|---:|---:|---:|---:|---:|",
     ]
     rows = []
-    for preset in presets:
-        for n, m in populations:
-            for estimator in estimators:
-                cfg = TrackingConfig(
-                    target_preset=preset, num_trackers=n, num_targets=m, estimator=estimator,
-                    range_noise_m=range_noise_m, **(overrides or {}),
-                )  # fmt: skip
-                for path in paths:
-                    row = {"preset": preset or "static", "population": f"{n} x {m}", "estimator": estimator, "path": path}
-                    row.update(evaluate_row(cfg, path, episodes))
-                    rows.append(row)
-                    line = (
-                        f"| {row['preset']} | {row['population']} | {estimator} | {path} | {row['steady_iqm']:.2f} | "
-                        f"{row['steady_mean_step_iqm']:.2f} | {row['early_iqm']:.2f} | {row['lost']:.1%} | {row['terminated']:.1%} |"
-                    )
-                    print(line, flush=True)
-                    lines.append(line)
+    for preset, n, m, estimator, cfg in cases:
+        for path in paths:
+            row = {"preset": preset or "static", "population": f"{n} x {m}", "estimator": estimator, "path": path}
+            row.update(evaluate_row(cfg, path, episodes))
+            rows.append(row)
+            line = (
+                f"| {row['preset']} | {row['population']} | {estimator} | {path} | {row['steady_iqm']:.2f} | "
+                f"{row['steady_mean_step_iqm']:.2f} | {row['early_iqm']:.2f} | {row['lost']:.1%} | {row['terminated']:.1%} |"
+            )
+            print(line, flush=True)
+            lines.append(line)
+    lines += [
+        "",
+        f"Steps 126-200 against `{reference[0]}` + `{reference[1]}` of the same preset and N x M: change of the "
+        "pooled IQM and of the mean of per-step IQMs, probability that the row's error is lower per step "
+        "(unpaired, as rliable), per episode (RMSE over the window, unpaired) and per episode paired.",
+        "",
+        "| preset | N x M | estimator | path | pooled IQM | mean step-IQM | PoI per step | PoI per episode | "
+        "PoI paired | verdict |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|---|",
+    ]
+    bases = {(r["preset"], r["population"]): r for r in rows if (r["estimator"], r["path"]) == tuple(reference)}
+    for row in rows:
+        base = bases.get((row["preset"], row["population"]))
+        if base is not None and base is not row:
+            lines.append(comparison_line(row, base))
     return "\n".join(lines) + "\n", rows
+
+
+def comparison_line(row: dict[str, Any], base: dict[str, Any]) -> str:
+    """One markdown row: ``row`` against ``base`` over steps 126-200 under five metrics, and whether
+    they all agree ("lower" / "higher" / "no difference") or the verdict "depends on the metric"."""
+    a, b = metrics.window(row["errors"], 126, 200), metrics.window(base["errors"], 126, 200)
+    pooled = metrics.iqm(a) / metrics.iqm(b) - 1.0
+    per_step = float(np.mean(metrics.per_step_stats(a)["iqm"]) / np.mean(metrics.per_step_stats(b)["iqm"]) - 1.0)
+    poi_step = metrics.probability_of_improvement(a, b)
+    rmse_a, rmse_b = np.sqrt(np.mean(a**2, axis=1)), np.sqrt(np.mean(b**2, axis=1))
+    poi_episode = metrics.probability_of_improvement(rmse_a, rmse_b)
+    poi_paired = float(np.mean(rmse_a < rmse_b) + 0.5 * np.mean(rmse_a == rmse_b))
+    changes, pois = (pooled, per_step), (poi_step, poi_episode, poi_paired)
+    if all(c == 0 for c in changes) and all(p == 0.5 for p in pois):
+        verdict = "no difference"
+    elif all(c < 0 for c in changes) and all(p > 0.5 for p in pois):
+        verdict = "lower under every metric"
+    elif all(c > 0 for c in changes) and all(p < 0.5 for p in pois):
+        verdict = "higher under every metric"
+    else:
+        verdict = "depends on the metric"
+    return (
+        f"| {row['preset']} | {row['population']} | {row['estimator']} | {row['path']} | {pooled:+.1%} | {per_step:+.1%} | "
+        f"{poi_step:.2f} | {poi_episode:.2f} | {poi_paired:.2f} | {verdict} |"
+    )
 
 
 def particle_curve(
@@ -148,7 +177,7 @@ def particle_curve(
     for p in particles:
         cfg = TrackingConfig(target_preset=preset, estimator="pf", pf_particles=p)
         row = evaluate_row(cfg, path, episodes)
-        rate = env_rate(cfg, num_envs, min_time_s)
+        rate = config_rate(cfg, num_envs, min_time_s=min_time_s)
         line = f"| {p} | {row['steady_iqm']:.2f} | {row['lost']:.1%} | {rate:,.0f} |"
         print(line, flush=True)
         lines.append(line)

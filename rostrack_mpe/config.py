@@ -8,6 +8,7 @@ seconds (30 s). Fields a person types in metres or metres per second carry the u
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 from dataclasses import dataclass
@@ -202,9 +203,12 @@ class TrackingConfig:
         """Radius of the polygon flown at full yaw rate: chord / (2 sin(dpsi / 2)) (about 100 m)."""
         return self.step_length_km / (2.0 * math.sin(self.max_yaw_step_rad / 2.0))
 
-    @property
+    @functools.cached_property
     def estimator_has_velocity(self) -> bool:
-        """Whether the estimator models target velocity (then the observation carries it)."""
+        """Whether the estimator models target velocity (then the observation carries it).
+
+        Cached (like ``obs_dim``): the env step and every policy call read it, and the registry
+        lookup imports the estimator's module."""
         from rostrack_mpe.estimators import estimator_class
 
         return estimator_class(self.estimator).has_velocity
@@ -223,7 +227,7 @@ class TrackingConfig:
         if self.filter_range_std_m is not None:
             return self.filter_range_std_m / 1000.0
         std = self.range_noise_m if self.range_noise == "gaussian" else self.range_noise_m / math.sqrt(3.0)
-        return max(std, 1e-3) / 1000.0
+        return max(std, 1e-3) / 1000.0  # noiseless ranges: a 1 mm std keeps the likelihoods finite
 
     @property
     def target_speed_range_mps(self) -> tuple[float, float]:
@@ -233,7 +237,7 @@ class TrackingConfig:
         low, high, _, _ = TARGET_PRESETS[self.target_preset]
         return low * self.speed_mps, high * self.speed_mps
 
-    @property
+    @functools.cached_property
     def obs_dim(self) -> int:
         n, m = self.num_trackers, self.num_targets
         dim = 4 + 2 * m + 2 * (n - 1) + m

@@ -278,12 +278,19 @@ def test_bench_tracking_prints_a_finite_table(tmp_path):
     proc = rostrack("bench", "tracking", "--presets", "static,medium", "--estimators", "ls,ekf", "--episodes", "6",
                     "--out", out, cwd=tmp_path)  # fmt: skip
     assert_ok(proc)
-    rows = [line for line in out.read_text().splitlines() if line.startswith("| static") or line.startswith("| medium")]
+    accuracy, comparison = out.read_text().split("Steps 126-200 against `ls` + `predefined`")
+    rows = [line for line in accuracy.splitlines() if line.startswith("| static") or line.startswith("| medium")]
     assert len(rows) == 4
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert all(np.isfinite(float(c)) for c in cells[4:7]), row
         assert cells[7].endswith("%") and cells[8].endswith("%")
+    against = [line for line in comparison.splitlines() if line.startswith("| static") or line.startswith("| medium")]
+    assert [line.split("|")[3].strip() for line in against] == ["ekf", "ekf"]  # each preset's ekf row against its ls row
+    for row in against:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert all(0.0 <= float(c) <= 1.0 for c in cells[6:9]), row
+        assert cells[9] in ("lower under every metric", "higher under every metric", "depends on the metric", "no difference")
 
 
 @pytest.mark.parametrize(
@@ -294,6 +301,7 @@ def test_bench_tracking_prints_a_finite_table(tmp_path):
         (["--paths", "spiral"], "--paths ['spiral'] unknown"),
         (["--populations", "3by3"], "--populations '3by3' is invalid"),
         (["--episodes", "0"], "--episodes=0 is invalid"),
+        (["--reference", "pf:spiral"], "--reference 'pf:spiral' is invalid"),
     ],
 )
 def test_bench_tracking_rejects_bad_arguments_in_one_line(tmp_path, args, fragment):

@@ -38,7 +38,6 @@ class Estimator:
 
     name: ClassVar[str]
     has_velocity: ClassVar[bool] = False
-    draws_randomness: ClassVar[bool] = False  # reset_rows draws from the rows' generators
 
     def __init__(self, config: TrackingConfig, num_envs: int):
         self.config = config

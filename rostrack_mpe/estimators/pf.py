@@ -113,7 +113,6 @@ class ParticleFilter(Estimator):
 
     name = "pf"
     has_velocity = True
-    draws_randomness = True
 
     def __init__(self, config, num_envs: int):
         super().__init__(config, num_envs)

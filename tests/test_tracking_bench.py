@@ -1,0 +1,38 @@
+"""The verdicts of `rostrack bench tracking`'s comparisons (experiments.tracking_bench.comparison_line)."""
+
+import numpy as np
+
+from experiments.tracking_bench import comparison_line
+
+
+def _row(errors: np.ndarray) -> dict:
+    return {"preset": "medium", "population": "1 x 1", "estimator": "pf", "path": "lead", "errors": errors}
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_a_uniformly_lower_error_is_lower_under_every_metric():
+    rng = np.random.default_rng(0)
+    base = rng.uniform(1.0, 2.0, (200, 200))
+    cells = _cells(comparison_line(_row(0.5 * base), _row(base)))
+    assert cells[4] == "-50.0%" and cells[5] == "-50.0%"
+    assert float(cells[6]) > 0.9 and cells[8] == "1.00"
+    assert cells[9] == "lower under every metric"
+
+
+def test_metrics_that_disagree_give_no_verdict():
+    """A little worse than the base on two steps in three, much better on the third: the IQMs and
+    the per-episode RMSE say lower, the per-step probability of improvement about one third."""
+    base = np.ones((400, 200))
+    row = np.full((400, 200), 1.05)
+    row[:, ::3] = 0.7
+    cells = _cells(comparison_line(_row(row), _row(base)))
+    assert float(cells[4].rstrip("%")) < 0 and cells[8] == "1.00" and abs(float(cells[6]) - 1 / 3) < 0.05
+    assert cells[9] == "depends on the metric"
+
+
+def test_the_same_errors_are_no_difference():
+    base = np.random.default_rng(1).uniform(0.0, 1.0, (100, 200))
+    assert _cells(comparison_line(_row(base.copy()), _row(base)))[9] == "no difference"
