@@ -33,8 +33,10 @@ TARGET_PRESETS: dict[str, tuple[float, float, int, int]] = {
 }
 
 # Default white acceleration of the filters (EKF, PF), m/s^2: a static target needs almost none
-# (at 1e-6 the EKF's steady state on the paper's task is 0.30 m, 0.49 m at 1e-5); for moving
-# targets 1e-4 m/s^2 was the best of 1e-5..3e-4 on the easy and medium presets.
+# (the EKF's steady state on the paper's task is 0.31 m at 1e-6 and 0.49 m at 1e-5: `rostrack
+# bench tracking --presets static --estimators ekf --set env.filter_accel_std_mps2=1e-5`); for
+# moving targets 1e-4 m/s^2 was the best of 1e-5..3e-4 for the EKF on the easy and medium presets
+# (300 episodes each, the same command).
 FILTER_ACCEL_STATIC_MPS2 = 1e-6
 FILTER_ACCEL_MOVING_MPS2 = 1e-4
 
