@@ -48,16 +48,15 @@ class EvaluationResult:
     terminated: np.ndarray  # [episodes] bool: the episode met a termination condition
     first_termination: np.ndarray  # [episodes] step number of the first termination, 0 if none
     returns: np.ndarray  # [episodes] summed reward over all steps (tracker 0)
+    final_target_errors: np.ndarray  # [episodes, M] metres per target after the last step
     seed: int
     wall_s: float = 0.0
     trajectories: dict[str, np.ndarray] | None = None  # tracker [E,T+1,N,2], estimate/target [E,T+1,M,2] km
     meta: dict[str, Any] = field(default_factory=dict)
-    final_target_errors: np.ndarray | None = None  # [episodes, M] metres per target after the last step
 
     def lost_fraction(self, threshold_m: float = LOST_THRESHOLD_M) -> float:
         """Fraction of targets (over episodes x targets) whose final error exceeds ``threshold_m``."""
-        final = self.errors[:, -1:] if self.final_target_errors is None else self.final_target_errors
-        return float(np.mean(final > threshold_m))
+        return float(np.mean(self.final_target_errors > threshold_m))
 
     @property
     def episodes(self) -> int:
@@ -157,10 +156,10 @@ def evaluate_policy(
         terminated=terminated,
         first_termination=first_term,
         returns=returns,
+        final_target_errors=final_target,
         seed=seed,
         wall_s=time.perf_counter() - start_time,
         trajectories=traj,
-        final_target_errors=final_target,
         meta={"depth_m": config.depth_m, "ls_window": config.ls_window},
     )
 

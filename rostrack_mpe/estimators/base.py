@@ -33,6 +33,11 @@ if TYPE_CHECKING:
     from rostrack_mpe.config import TrackingConfig
 
 
+def public_arrays(obj: object) -> dict[str, np.ndarray]:
+    """The numpy arrays among ``obj``'s attributes whose names do not start with an underscore."""
+    return {k: v for k, v in vars(obj).items() if isinstance(v, np.ndarray) and not k.startswith("_")}
+
+
 class Estimator:
     """Batched per-(env, target) estimator; see the module docstring for the contract."""
 
@@ -70,7 +75,7 @@ class Estimator:
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The live arrays that define this estimator (copied by ``get_state``, written by ``set_state``)."""
-        return {k: v for k, v in vars(self).items() if isinstance(v, np.ndarray) and not k.startswith("_")}
+        return public_arrays(self)
 
     def display_samples(self, row: int, count: int) -> np.ndarray | None:
         """Up to ``count`` points per target [M, K, 2] km that picture the belief of env ``row``

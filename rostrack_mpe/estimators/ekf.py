@@ -103,7 +103,7 @@ class ExtendedKalmanFilter(Estimator):
     def state_arrays(self) -> dict[str, np.ndarray]:
         return {
             **{f"fix_{k}": v for k, v in self.fix.arrays().items()},
-            **{k: v for k, v in vars(self).items() if isinstance(v, np.ndarray) and not k.startswith("_")},
+            **super().state_arrays(),
         }
 
 

@@ -28,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-from rostrack_mpe.estimators.base import Estimator
+from rostrack_mpe.estimators.base import Estimator, public_arrays
 
 MIN_POINTS = 4  # the estimator needs at least 4 ranges (section III-E; public code `numpoints > 3`)
 PLAUSIBLE_RANGE_FACTOR = 2.0
@@ -64,7 +64,7 @@ class BatchedLeastSquares:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The live state arrays (for get_state/set_state)."""
-        return {k: v for k, v in vars(self).items() if isinstance(v, np.ndarray) and not k.startswith("_")}
+        return public_arrays(self)
 
     def num_points(self, sel=slice(None)) -> np.ndarray:
         """Points currently in the LS window, per (env, target) (a new array)."""

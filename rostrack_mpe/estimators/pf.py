@@ -67,15 +67,15 @@ from numba import get_num_threads, njit, prange
 from scipy.special import ndtri
 
 from rostrack_mpe.estimators.base import Estimator
+from rostrack_mpe.estimators.ekf import SCALE_PRIOR_STD  # the range scale error's prior, as the EKF's
+from rostrack_mpe.estimators.ls import MIN_POINTS  # ranges before the cloud may count as localised
 
-MIN_POINTS = 4  # ranges before the cloud may count as localised (as the LS's minimum)
 LOCALISED_SPREAD_KM = 0.1  # position spread sqrt(trace cov) up to which the cloud is an estimate ...
 LOCALISED_ANGLE = 0.25  # ... and up to this times the distance from its mean to the nearest tracker
 LIKELIHOOD_SPREAD = 0.5  # likelihood std at least this times the predicted residuals' std
 ROUGHENING = 1.0  # roughening bandwidth h = ROUGHENING * P^(-1/4) (times the cloud's covariance)
 COLLAPSE_SIGMAS = 5.0  # no particle within this many range stds of a range's circle: the track is lost
 RESTART_ARC_KM = 0.1  # a lost localised cloud restarts on the arc this long either side of its estimate
-SCALE_PRIOR_STD = 0.02  # prior std of the range scale error (the world's is +0.01), as the EKF's
 POOL_BITS = 16
 
 _FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}  # no nnan/ninf: the checks must stay
