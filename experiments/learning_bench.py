@@ -28,6 +28,8 @@ sizes, and reports it the same way. ``save_dir`` keeps the policy of every row
 
 from __future__ import annotations
 
+import math
+
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -113,9 +115,11 @@ class _Yardsticks:
 
 
 def _row_name(learner: str, wall_s: float, eval_every_s: float) -> str:
-    """``sac-15min``; in seconds (``sac-30s``) when rows are less than a minute apart, so that no
-    row's file overwrites another's."""
-    when = f"{wall_s / 60:.0f}min" if eval_every_s >= 60.0 else f"{wall_s:.0f}s"
+    """``sac-15min``; in seconds (``sac-30s``) when rows are less than a minute apart, with as many
+    decimals as rows under a second apart need (``sac-1.2s``), so that no row's file overwrites
+    another's."""
+    decimals = max(0, math.ceil(-math.log10(eval_every_s))) if eval_every_s < 1.0 else 0
+    when = f"{wall_s / 60:.0f}min" if eval_every_s >= 60.0 else f"{wall_s:.{decimals}f}s"
     return f"{learner.split()[0].lower()}-{when}"
 
 

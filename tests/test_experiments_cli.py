@@ -249,8 +249,10 @@ def test_bench_learn_prints_a_finite_table_and_keeps_each_rows_policy(tmp_path):
     assert_ok(proc)
     lines = out.read_text().splitlines()
     header = [c.strip() for c in lines[0].strip("|").split("|")]
-    table = {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")] for line in lines[2:]}
-    rows = [cells for name, cells in table.items() if name.startswith("sac (fast)")]
+    parsed = [[c.strip() for c in line.strip("|").split("|")] for line in lines[2:]]
+    table = {cells[0]: cells for cells in parsed}  # the yardsticks, one row each
+    # Learner rows share a name (one per evaluation), so they are kept as a list, not keyed by it.
+    rows = [cells for cells in parsed if cells[0].startswith("sac (fast)")]
     assert rows, out.read_text()
     transient, steady = header.index("transient IQM (m)"), header.index("steady IQM (m)")
     for cells in rows:
