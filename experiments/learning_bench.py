@@ -29,7 +29,6 @@ sizes, and reports it the same way. ``save_dir`` keeps the policy of every row
 from __future__ import annotations
 
 import math
-
 import time
 from dataclasses import dataclass
 from pathlib import Path
