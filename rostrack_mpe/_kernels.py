@@ -216,6 +216,35 @@ def _nearest_tracker(tracker_pos, b, x, y):
 
 
 @njit(cache=True)
+def _terminal_penalty(tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km,
+                      far_penalty, near_penalty, collision_penalty):  # fmt: skip
+    """r_terminal of env ``b`` (eq. 8) and whether the episode ends: some tracker's nearest estimated
+    target beyond ``max_distance`` or closer than ``min_distance``, or two trackers collided."""
+    num_trackers, num_targets = tracker_pos.shape[1], estimate.shape[1]
+    far = False
+    near = False
+    for n in range(num_trackers):
+        nearest = math.inf
+        for m in range(num_targets):
+            if has_estimate[b, m]:
+                dx = tracker_pos[b, n, 0] - estimate[b, m, 0]
+                dy = tracker_pos[b, n, 1] - estimate[b, m, 1]
+                nearest = min(nearest, math.sqrt(dx * dx + dy * dy))
+        if nearest < math.inf:
+            far |= nearest > max_distance
+            near |= nearest < min_distance
+    collided = num_trackers > 1 and _tracker_collided(tracker_pos, b, collision_km)
+    penalty = 0.0
+    if far:
+        penalty += far_penalty
+    if near:
+        penalty += near_penalty
+    if collided:
+        penalty += collision_penalty
+    return penalty, far or near or collided
+
+
+@njit(cache=True)
 def paper_reward(
     tracker_pos, estimate, has_estimate, error_km, lam, distance_th, error_th, max_distance, min_distance,
     collision_km, far_penalty, near_penalty, collision_penalty, reward, terminated,
@@ -225,9 +254,8 @@ def paper_reward(
     r_d uses the distance to the *estimated* target from the nearest tracker and is 0 until the
     first estimate; the terminal tests use each tracker's nearest estimated target.
     """
-    num_envs, num_trackers = tracker_pos.shape[0], tracker_pos.shape[1]
     num_targets = estimate.shape[1]
-    for b in range(num_envs):
+    for b in range(tracker_pos.shape[0]):
         r = 0.0
         for m in range(num_targets):
             e = error_km[b, m]
@@ -235,27 +263,33 @@ def paper_reward(
             if has_estimate[b, m]:
                 nearest = _nearest_tracker(tracker_pos, b, estimate[b, m, 0], estimate[b, m, 1])
                 r += lam * (0.5 - nearest) if nearest > distance_th else 1.0
-        far = False
-        near = False
-        for n in range(num_trackers):
-            nearest = math.inf
-            for m in range(num_targets):
-                if has_estimate[b, m]:
-                    dx = tracker_pos[b, n, 0] - estimate[b, m, 0]
-                    dy = tracker_pos[b, n, 1] - estimate[b, m, 1]
-                    nearest = min(nearest, math.sqrt(dx * dx + dy * dy))
-            if nearest < math.inf:
-                far |= nearest > max_distance
-                near |= nearest < min_distance
-        collided = num_trackers > 1 and _tracker_collided(tracker_pos, b, collision_km)
-        if far:
-            r -= far_penalty
-        if near:
-            r -= near_penalty
-        if collided:
-            r -= collision_penalty
-        reward[b] = r
-        terminated[b] = far or near or collided
+        penalty, done = _terminal_penalty(
+            tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km,
+            far_penalty, near_penalty, collision_penalty,
+        )  # fmt: skip
+        reward[b] = r - penalty
+        terminated[b] = done
+
+
+@njit(cache=True)
+def log_error_reward(
+    tracker_pos, estimate, has_estimate, error_km, floor_km, max_distance, min_distance, collision_km,
+    far_penalty, near_penalty, collision_penalty, reward, terminated,
+):  # fmt: skip
+    """r = -mean_m log(max(e_m, floor) / floor) + r_terminal: pays for the tracking error itself
+    (each halving of every target's error is worth log 2 per step, at any scale), with no term for
+    the distance to a target; the terminal tests are the paper's (eq. 8)."""
+    num_targets = estimate.shape[1]
+    for b in range(tracker_pos.shape[0]):
+        r = 0.0
+        for m in range(num_targets):
+            r -= math.log(max(error_km[b, m], floor_km) / floor_km)
+        penalty, done = _terminal_penalty(
+            tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km,
+            far_penalty, near_penalty, collision_penalty,
+        )  # fmt: skip
+        reward[b] = r / num_targets - penalty
+        terminated[b] = done
 
 
 @njit(cache=True)

@@ -18,7 +18,7 @@ from rostrack_mpe.estimators import ESTIMATORS
 
 TARGET_MOTIONS = ("static", "constant_velocity", "random_heading", "levy")
 RANGE_NOISE_MODELS = ("gaussian", "uniform")
-REWARD_FORMS = ("paper", "reference")
+REWARD_FORMS = ("paper", "reference", "log_error")
 OBSERVATION_LAYOUTS = ("paper", "reference")
 RENDER_MODES = ("human", "rgb_array")  # of the PettingZoo and Gymnasium faces (rendering.py)
 
@@ -108,6 +108,9 @@ class TrackingConfig:
     max_distance_km: float = 1.5  # d_max: beyond it -100 and the episode terminates
     min_distance_km: float = 0.02  # d_min: closer than this -1 and the episode terminates
     tracker_collision_km: float = 0.08  # two trackers closer than this: -10, terminate (public code)
+    # reward_form="log_error": r = -mean over targets of log(max(e, floor) / floor), plus eq. 8's
+    # terminal penalties; errors below the floor earn nothing more
+    reward_error_floor_m: float = 0.1
     # Potential-based shaping (Ng et al. 1999) with potential -error_shaping * sum_j log(e_j):
     # adds error_shaping * (log e_t - shaping_gamma * log e_{t+1}) per step, which leaves the optimal
     # policy of the reward above unchanged but credits every reduction of the error at once.
@@ -171,6 +174,7 @@ class TrackingConfig:
         _check_float(self, "error_shaping", 0.0, math.inf)
         _check_float(self, "shaping_gamma", 0.0, 1.0)
         _check_float(self, "shaping_error_floor_m", 0.0, math.inf, low_open=True)
+        _check_float(self, "reward_error_floor_m", 0.0, math.inf, low_open=True)
         _check_int(self, "render_size_px", 64, 4096)
 
     @classmethod

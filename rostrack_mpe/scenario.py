@@ -67,7 +67,8 @@ class TrackingScenario:
         return -self.config.error_shaping * np.log(np.maximum(error_km, floor) / floor).sum(axis=-1)
 
     def reward(self, world: TrackingWorld, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Shared reward [B] and termination flags [B] of the step just taken (eqs. 6-8).
+        """Shared reward [B] and termination flags [B] of the step just taken: the paper's (eqs. 6-8),
+        the public code's, or ``log_error`` (minus the log tracking error, with eq. 8's terminal tests).
 
         ``error`` is ``estimate_error_km(world)`` of this step.
         """
@@ -80,6 +81,12 @@ class TrackingScenario:
                 cfg.distance_threshold_km, cfg.error_threshold_m / 1000.0, cfg.max_distance_km,
                 cfg.min_distance_km, cfg.tracker_collision_km, FAR_PENALTY, NEAR_PENALTY,
                 TRACKER_COLLISION_PENALTY, reward, terminated,
+            )  # fmt: skip
+        elif cfg.reward_form == "log_error":
+            _kernels.log_error_reward(
+                s.tracker_pos, est.position, est.has_estimate, error, cfg.reward_error_floor_m / 1000.0,
+                cfg.max_distance_km, cfg.min_distance_km, cfg.tracker_collision_km, FAR_PENALTY,
+                NEAR_PENALTY, TRACKER_COLLISION_PENALTY, reward, terminated,
             )  # fmt: skip
         else:
             _kernels.reference_reward(

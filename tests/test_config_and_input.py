@@ -47,7 +47,7 @@ BAD_VALUES = {
     "pf_resample_threshold": ([-0.1, 1.5, True, "0.5", NAN], "a number in [0.0, 1.0]"),
     "target_preset": (["fast", "Medium", "", 0], "'easy', 'medium', 'hard', 'expert'"),
     "observation_layout": (["jan22", "PAPER", 7, None], "'paper', 'reference'"),
-    "reward_form": (["code", "", 0, None], "'paper', 'reference'"),
+    "reward_form": (["code", "", 0, None], "'paper', 'reference', 'log_error'"),
     "reward_lambda": ([-0.01, True, "0.01", NAN], "a finite number in [0.0, inf)"),
     "distance_threshold_km": ([-0.3, True, NAN], "a finite number in [0.0, inf)"),
     "error_threshold_m": ([-0.3, True, "0.3", NAN], "a finite number in [0.0, inf)"),
@@ -57,6 +57,7 @@ BAD_VALUES = {
     "error_shaping": ([-0.1, True, "0.1", NAN, math.inf], "a finite number in [0.0, inf)"),
     "shaping_gamma": ([-0.1, 1.5, True, NAN], "a number in [0.0, 1.0]"),
     "shaping_error_floor_m": ([0.0, -1.0, True, NAN], "a finite number in (0.0, inf)"),
+    "reward_error_floor_m": ([0.0, -1.0, True, "0.1", NAN], "a finite number in (0.0, inf)"),
     "render_size_px": ([63, 5000, 512.0, True, "512"], "an integer in [64, 4096]"),
 }
 
