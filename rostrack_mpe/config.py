@@ -32,6 +32,14 @@ TARGET_PRESETS: dict[str, tuple[float, float, int, int]] = {
     "expert": (0.83, 0.86, 5, 15),
 }
 
+# Upper bounds of the open-ended settings: generous for any marine vehicle or survey, small enough
+# that no accepted config overflows the float32 observations (positions, rewards) to inf.
+MAX_SPEED_MPS = 100.0
+MAX_STEP_S = 3600.0
+MAX_DISTANCE_KM = 1000.0
+MAX_ERROR_M = 1e6
+MAX_REWARD_WEIGHT = 1000.0
+
 # Default white acceleration of the filters (EKF, PF), m/s^2: a static target needs almost none
 # (the EKF's steady state on the paper's task is 0.31 m at 1e-6 and 0.49 m at 1e-5: `rostrack
 # bench tracking --presets static --estimators ekf --set env.filter_accel_std_mps2=1e-5`); for
@@ -126,16 +134,17 @@ class TrackingConfig:
         _check_int(self, "num_trackers", 1, 64)
         _check_int(self, "num_targets", 1, 64)
         _check_int(self, "max_cycles", 1, 10_000_000)
-        _check_float(self, "dt_s", 0.0, math.inf, low_open=True)
-        _check_float(self, "speed_mps", 0.0, math.inf, low_open=True)
+        _check_float(self, "dt_s", 0.0, MAX_STEP_S, low_open=True)
+        _check_float(self, "speed_mps", 0.0, MAX_SPEED_MPS, low_open=True)
         _check_float(self, "max_yaw_step_rad", 0.0, math.pi, low_open=True)
         _check_float(self, "yaw_noise_std_rad", 0.0, math.pi)
-        _check_float(self, "max_current_mps", 0.0, math.inf)
+        _check_float(self, "max_current_mps", 0.0, MAX_SPEED_MPS)
         _check_float(self, "depth_m", 0.0, 11_000.0)
         if self.max_depth_m is not None:
-            _check_float(self, "max_depth_m", self.depth_m, 11_000.0)
+            _check_float(self, "max_depth_m", 0.0, 11_000.0)
+            _check_order(self, "depth_m", "max_depth_m")
         _check_choice(self, "target_motion", TARGET_MOTIONS)
-        _check_float(self, "max_target_speed_mps", 0.0, math.inf)
+        _check_float(self, "max_target_speed_mps", 0.0, MAX_SPEED_MPS)
         if self.target_preset is not None:
             _check_choice(self, "target_preset", tuple(TARGET_PRESETS))
             if self.target_motion != "static" or self.max_target_speed_mps != 0.0:
@@ -143,14 +152,15 @@ class TrackingConfig:
                     "target_preset", self.target_preset,
                     "None when target_motion or max_target_speed_mps is set (a preset sets both)",
                 )  # fmt: skip
-        _check_float(self, "init_min_distance_km", 0.0, math.inf)
-        _check_float(self, "init_max_distance_km", self.init_min_distance_km, math.inf)
-        _check_float(self, "init_area_km", 0.0, math.inf)
+        _check_float(self, "init_min_distance_km", 0.0, MAX_DISTANCE_KM)
+        _check_float(self, "init_max_distance_km", 0.0, MAX_DISTANCE_KM)
+        _check_order(self, "init_min_distance_km", "init_max_distance_km")
+        _check_float(self, "init_area_km", 0.0, MAX_DISTANCE_KM)
         _check_choice(self, "range_noise", RANGE_NOISE_MODELS)
-        _check_float(self, "range_noise_m", 0.0, math.inf)
+        _check_float(self, "range_noise_m", 0.0, MAX_ERROR_M)
         _check_float(self, "range_bias", -0.5, 0.5)
         if self.max_range_km is not None:
-            _check_float(self, "max_range_km", 0.0, math.inf, low_open=True)
+            _check_float(self, "max_range_km", 0.0, MAX_DISTANCE_KM, low_open=True)
         _check_float(self, "range_dropout", 0.0, 1.0, high_open=True)
         if self.ls_window is not None:
             _check_int(self, "ls_window", 4, 1_000_000)
@@ -165,16 +175,17 @@ class TrackingConfig:
         _check_float(self, "pf_resample_threshold", 0.0, 1.0)
         _check_choice(self, "observation_layout", OBSERVATION_LAYOUTS)
         _check_choice(self, "reward_form", REWARD_FORMS)
-        _check_float(self, "reward_lambda", 0.0, math.inf)
-        _check_float(self, "distance_threshold_km", 0.0, math.inf)
-        _check_float(self, "error_threshold_m", 0.0, math.inf)
-        _check_float(self, "max_distance_km", 0.0, math.inf, low_open=True)
-        _check_float(self, "min_distance_km", 0.0, self.max_distance_km)
-        _check_float(self, "tracker_collision_km", 0.0, math.inf)
-        _check_float(self, "error_shaping", 0.0, math.inf)
+        _check_float(self, "reward_lambda", 0.0, MAX_REWARD_WEIGHT)
+        _check_float(self, "distance_threshold_km", 0.0, MAX_DISTANCE_KM)
+        _check_float(self, "error_threshold_m", 0.0, MAX_ERROR_M)
+        _check_float(self, "max_distance_km", 0.0, MAX_DISTANCE_KM, low_open=True)
+        _check_float(self, "min_distance_km", 0.0, MAX_DISTANCE_KM)
+        _check_order(self, "min_distance_km", "max_distance_km")
+        _check_float(self, "tracker_collision_km", 0.0, MAX_DISTANCE_KM)
+        _check_float(self, "error_shaping", 0.0, MAX_REWARD_WEIGHT)
         _check_float(self, "shaping_gamma", 0.0, 1.0)
-        _check_float(self, "shaping_error_floor_m", 0.0, math.inf, low_open=True)
-        _check_float(self, "reward_error_floor_m", 0.0, math.inf, low_open=True)
+        _check_float(self, "shaping_error_floor_m", 0.0, MAX_ERROR_M, low_open=True)
+        _check_float(self, "reward_error_floor_m", 0.0, MAX_ERROR_M, low_open=True)
         _check_int(self, "render_size_px", 64, 4096)
 
     @classmethod
@@ -286,11 +297,26 @@ def _check_float(
         interval = f"a finite number in {'(' if low_open else '['}{low}, inf)"
     else:
         interval = f"a number in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        _fail(name, value, interval)
+    try:
+        finite = math.isfinite(value)  # an int beyond float range raises OverflowError here
+    except OverflowError:
+        finite = False
+    if not finite:
         _fail(name, value, interval)
     if value < low or value > high or (low_open and value == low) or (high_open and value == high):
         _fail(name, value, interval)
     object.__setattr__(cfg, name, float(value))  # numpy floats become plain floats
+
+
+def _check_order(cfg: TrackingConfig, low_name: str, high_name: str) -> None:
+    """``low_name`` <= ``high_name``; the message names both, since either may be the one given."""
+    low, high = getattr(cfg, low_name), getattr(cfg, high_name)
+    if low > high:
+        raise ValueError(
+            f"TrackingConfig.{low_name}={low!r} is above {high_name}={high!r}; allowed: {low_name} <= {high_name}"
+        )
 
 
 def _check_choice(cfg: TrackingConfig, name: str, choices: tuple[str, ...]) -> None:

@@ -20,22 +20,22 @@ BAD_VALUES = {
     "num_trackers": ([0, -1, 65, 1.5, True, "2", NAN], "an integer in [1, 64]"),
     "num_targets": ([0, 65, 2.0, False, "1", NAN], "an integer in [1, 64]"),
     "max_cycles": ([0, -5, 1.0, True, "200"], "an integer in [1, 10000000]"),
-    "dt_s": ([0.0, -30.0, True, "30", NAN], "a finite number in (0.0, inf)"),
-    "speed_mps": ([0.0, -1.0, False, "1", NAN], "a finite number in (0.0, inf)"),
+    "dt_s": ([0.0, -30.0, 3601.0, True, "30", NAN], "a number in (0.0, 3600.0]"),
+    "speed_mps": ([0.0, -1.0, 1e39, 10**400, False, "1", NAN], "a number in (0.0, 100.0]"),
     "max_yaw_step_rad": ([0.0, -0.3, 4.0, True, NAN], "a number in (0.0, 3.14159"),
     "yaw_noise_std_rad": ([-0.01, 4.0, True, "0", NAN], "a number in [0.0, 3.14159"),
-    "max_current_mps": ([-0.1, True, "0.3", NAN], "a finite number in [0.0, inf)"),
+    "max_current_mps": ([-0.1, 1e39, True, "0.3", NAN], "a number in [0.0, 100.0]"),
     "depth_m": ([-1.0, -15, 11_001.0, True, "15", NAN], "a number in [0.0, 11000.0]"),
-    "max_depth_m": ([10.0, 14.99, 12_000.0, True, "300", NAN], "a number in [15.0, 11000.0]"),
+    "max_depth_m": ([-1.0, 12_000.0, True, "300", NAN], "a number in [0.0, 11000.0]"),
     "target_motion": (["nope", "Static", 0, None], "'static', 'constant_velocity', 'random_heading', 'levy'"),
-    "max_target_speed_mps": ([-0.5, True, "0.5", NAN], "a finite number in [0.0, inf)"),
-    "init_min_distance_km": ([-0.04, True, NAN], "a finite number in [0.0, inf)"),
-    "init_max_distance_km": ([0.01, -1.0, True, NAN], "a finite number in [0.04, inf)"),
-    "init_area_km": ([-1.0, True, "1", NAN], "a finite number in [0.0, inf)"),
+    "max_target_speed_mps": ([-0.5, 1e39, True, "0.5", NAN], "a number in [0.0, 100.0]"),
+    "init_min_distance_km": ([-0.04, 1e39, True, NAN], "a number in [0.0, 1000.0]"),
+    "init_max_distance_km": ([-1.0, 1e39, True, NAN], "a number in [0.0, 1000.0]"),
+    "init_area_km": ([-1.0, 1e39, True, "1", NAN], "a number in [0.0, 1000.0]"),
     "range_noise": (["laplace", "", 1, None], "'gaussian', 'uniform'"),
-    "range_noise_m": ([-1.0, -1e-9, True, "1", NAN], "a finite number in [0.0, inf)"),
+    "range_noise_m": ([-1.0, -1e-9, 1e39, True, "1", NAN], "a number in [0.0, 1000000.0]"),
     "range_bias": ([-0.6, 0.51, True, "0.01", NAN], "a number in [-0.5, 0.5]"),
-    "max_range_km": ([0.0, -0.9, True, "0.9", NAN], "a finite number in (0.0, inf)"),
+    "max_range_km": ([0.0, -0.9, 1e39, True, "0.9", NAN], "a number in (0.0, 1000.0]"),
     "range_dropout": ([1.0, 1.5, -0.1, True, "0.1", NAN], "a number in [0.0, 1.0)"),
     "ls_window": ([3, 0, -30, 30.0, True, "30", NAN], "an integer in [4, 1000000]"),
     "ls_min_isotropy": ([-1e-9, 1.5, True, NAN], "a number in [0.0, 1.0]"),
@@ -48,16 +48,16 @@ BAD_VALUES = {
     "target_preset": (["fast", "Medium", "", 0], "'easy', 'medium', 'hard', 'expert'"),
     "observation_layout": (["jan22", "PAPER", 7, None], "'paper', 'reference'"),
     "reward_form": (["code", "", 0, None], "'paper', 'reference', 'log_error'"),
-    "reward_lambda": ([-0.01, True, "0.01", NAN], "a finite number in [0.0, inf)"),
-    "distance_threshold_km": ([-0.3, True, NAN], "a finite number in [0.0, inf)"),
-    "error_threshold_m": ([-0.3, True, "0.3", NAN], "a finite number in [0.0, inf)"),
-    "max_distance_km": ([0.0, -1.5, True, NAN], "a finite number in (0.0, inf)"),
-    "min_distance_km": ([-0.02, 1.6, True, NAN], "a number in [0.0, 1.5]"),
-    "tracker_collision_km": ([-0.08, True, "0.08", NAN], "a finite number in [0.0, inf)"),
-    "error_shaping": ([-0.1, True, "0.1", NAN, math.inf], "a finite number in [0.0, inf)"),
+    "reward_lambda": ([-0.01, 1e39, True, "0.01", NAN], "a number in [0.0, 1000.0]"),
+    "distance_threshold_km": ([-0.3, 1e39, True, NAN], "a number in [0.0, 1000.0]"),
+    "error_threshold_m": ([-0.3, 1e39, True, "0.3", NAN], "a number in [0.0, 1000000.0]"),
+    "max_distance_km": ([0.0, -1.5, 1e39, True, NAN], "a number in (0.0, 1000.0]"),
+    "min_distance_km": ([-0.02, 1e39, True, NAN], "a number in [0.0, 1000.0]"),
+    "tracker_collision_km": ([-0.08, 1e39, True, "0.08", NAN], "a number in [0.0, 1000.0]"),
+    "error_shaping": ([-0.1, 1e39, True, "0.1", NAN, math.inf], "a number in [0.0, 1000.0]"),
     "shaping_gamma": ([-0.1, 1.5, True, NAN], "a number in [0.0, 1.0]"),
-    "shaping_error_floor_m": ([0.0, -1.0, True, NAN], "a finite number in (0.0, inf)"),
-    "reward_error_floor_m": ([0.0, -1.0, True, "0.1", NAN], "a finite number in (0.0, inf)"),
+    "shaping_error_floor_m": ([0.0, -1.0, True, NAN], "a number in (0.0, 1000000.0]"),
+    "reward_error_floor_m": ([0.0, -1.0, True, "0.1", NAN], "a number in (0.0, 1000000.0]"),
     "render_size_px": ([63, 5000, 512.0, True, "512"], "an integer in [64, 4096]"),
 }
 
@@ -78,6 +78,37 @@ def test_bad_values_are_rejected_with_field_and_range(field, value):
     message = str(raised.value)
     assert f"TrackingConfig.{field}=" in message
     assert "allowed:" in message and allowed in message, message
+
+
+@pytest.mark.parametrize(
+    "values, low, high",
+    [
+        ({"init_min_distance_km": 2.0}, "init_min_distance_km", "init_max_distance_km"),
+        ({"init_max_distance_km": 0.01}, "init_min_distance_km", "init_max_distance_km"),
+        ({"min_distance_km": 1.6}, "min_distance_km", "max_distance_km"),
+        ({"max_depth_m": 14.99}, "depth_m", "max_depth_m"),
+    ],
+)
+def test_ordered_pairs_name_both_fields(values, low, high):
+    with pytest.raises(ValueError) as raised:
+        TrackingConfig(**values)
+    message = str(raised.value)
+    assert f"TrackingConfig.{low}=" in message and f"allowed: {low} <= {high}" in message, message
+
+
+def test_largest_accepted_values_stay_finite():
+    """The upper bounds keep every observation and reward finite in float32."""
+    from rostrack_mpe import tracking_v0
+
+    env = tracking_v0.vector_env(
+        num_envs=2, speed_mps=100.0, dt_s=3600.0, reward_lambda=1000.0, error_shaping=1000.0,
+        init_max_distance_km=1000.0, max_distance_km=1000.0, max_target_speed_mps=100.0,
+        target_motion="constant_velocity", range_noise_m=1e6,
+    )  # fmt: skip
+    obs, _ = env.reset(seed=0)
+    for _ in range(30):
+        obs, reward, *_ = env.step(np.ones((2, 1, 1)))
+        assert np.isfinite(obs).all() and np.isfinite(reward).all()
 
 
 def test_good_edge_values_are_accepted():
