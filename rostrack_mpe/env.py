@@ -15,7 +15,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from rostrack_mpe.config import RENDER_MODES, TrackingConfig
-from rostrack_mpe.vector import TrackingVectorEnv, check_seed, resolve_config
+from rostrack_mpe.vector import TrackingVectorEnv, check_seed, real_array, resolve_config
 
 
 class TrackingParallelEnv(ParallelEnv):
@@ -74,9 +74,12 @@ class TrackingParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions or actions[a] is None]
         if missing:
             raise ValueError(f"actions are missing for {missing}; expected one Box(-1, 1, (1,)) action per agent")
+        unknown = sorted(set(actions) - set(self.agents), key=str)
+        if unknown:
+            raise ValueError(f"actions name unknown or finished agents {unknown}; allowed: {self.agents}")
         batch = np.empty((1, len(self.possible_agents)))
         for i, agent in enumerate(self.possible_agents):
-            value = np.asarray(actions[agent], dtype=np.float64)
+            value = real_array(actions[agent], f"the actions of {agent}")
             if value.size != 1:
                 raise ValueError(f"action of {agent} has shape {value.shape}; expected (1,)")
             batch[0, i] = value.reshape(())

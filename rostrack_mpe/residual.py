@@ -79,6 +79,9 @@ class ResidualVectorEnv:
     def step(self, residual: np.ndarray):
         if self._obs is None:
             raise RuntimeError("ResidualVectorEnv.step called before reset()")
+        # the inner env's checks (shape [B, N, 1] or [B, N], real, finite) before composing, so a
+        # flat [B * N] or a transposed [N, B, 1] residual is refused instead of reshaped
+        residual = self.env.validate_actions(residual)[..., None]
         obs, rewards, terminated, truncated, infos = self.env.step(compose(self.base(self._obs), residual, self.scale))
         self._obs = obs
         return obs, rewards, terminated, truncated, infos

@@ -60,6 +60,15 @@ def check_seed(seed: Any) -> int | None:
     return int(seed)
 
 
+
+def real_array(values: Any, what: str) -> np.ndarray:
+    """``values`` as float64, or a ValueError naming ``what`` when they are not real numbers
+    (complex, datetime, strings, None and other objects are refused, not coerced)."""
+    raw = np.asarray(values)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"{what} have dtype {raw.dtype} ({type(values).__name__}); allowed: real numbers in [-1, 1]")
+    return raw.astype(np.float64, copy=False)
+
 class TrackingVectorEnv:
     """B independent tracking envs stepped together, with per-env auto-reset."""
 
@@ -160,7 +169,7 @@ class TrackingVectorEnv:
         The error for a NaN or inf names the first bad (env, tracker), or the tracker's name from
         ``agent_names`` (the PettingZoo face's agents).
         """
-        array = np.asarray(actions, dtype=np.float64)
+        array = real_array(actions, "actions")
         if array.shape == self._action_shape:
             array = array[..., 0]
         elif array.shape != self._action_shape[:2]:

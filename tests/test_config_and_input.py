@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import math
 import warnings
 
@@ -195,6 +196,12 @@ def test_vector_env_rejects_non_finite_actions(venv, bad):
         venv.step(actions)
 
 
+@pytest.mark.parametrize("bad", [np.full((B, N, 1), 0.5 + 0.5j), np.full((B, N, 1), "0.5"), np.full((B, N, 1), None)])
+def test_vector_env_rejects_actions_that_are_not_real_numbers(venv, bad):
+    with pytest.raises(ValueError, match="actions have dtype .*allowed: real numbers"):
+        venv.step(bad)
+
+
 def test_vector_env_accepts_and_clips(venv):
     other = tracking_v0.vector_env(num_envs=B, num_trackers=N)
     other.reset(seed=0)
@@ -224,6 +231,12 @@ def test_parallel_env_action_checks():
         env.step({**ok, "tracker_0": np.array([math.nan])})
     with pytest.raises(ValueError, match="action of tracker_1 contains NaN or inf"):
         env.step({**ok, "tracker_1": np.array([math.inf], dtype=np.float32)})
+    with pytest.raises(ValueError, match=r"unknown or finished agents \['tracker_7'\]"):
+        env.step({**ok, "tracker_7": np.zeros(1)})
+    with pytest.raises(ValueError, match="the actions of tracker_0 have dtype complex128"):
+        env.step({**ok, "tracker_0": np.array([0.5 + 1j])})
+    with pytest.raises(ValueError, match="the actions of tracker_1 have dtype object"):
+        env.step({**ok, "tracker_1": datetime.datetime(2026, 1, 1)})
     # After refused steps the episode is untouched: same as a fresh env.
     twin = tracking_v0.parallel_env(num_trackers=N)
     twin.reset(seed=0)

@@ -126,3 +126,22 @@ def test_config_key_is_checked_and_matches_the_env_layer():
 def test_a_scaled_residual_is_scaled_before_the_clip():
     out = residual.compose(np.array([[[0.5]], [[0.9]]]), np.array([1.0, 1.0]), scale=0.25)
     np.testing.assert_allclose(out.ravel(), [0.75, 1.0])
+
+
+@pytest.mark.parametrize(
+    "residual, what",
+    [
+        (np.zeros(6), "shape"),  # flat [B * N]
+        (np.zeros((2, 3, 1)), "shape"),  # [N, B, 1] for B = 3, N = 2
+        (np.full((3, 2, 1), np.inf), "NaN or inf"),
+        (np.full((3, 2, 1), 1j), "dtype complex"),
+    ],
+)
+def test_residual_env_refuses_bad_residuals(residual, what):
+    from rostrack_mpe import tracking_v0
+    from rostrack_mpe.residual import ResidualVectorEnv
+
+    env = ResidualVectorEnv(tracking_v0.vector_env(num_envs=3, num_trackers=2), "predefined", 0.5)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=what):
+        env.step(residual)
