@@ -63,12 +63,14 @@ class Spec:
         return "a string"
 
     def valid(self, value: Any) -> bool:
-        if self.kind == "int":
-            return isinstance(value, int) and not isinstance(value, bool) and self.low <= value <= self.high
-        if self.kind == "float":
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if self.kind in ("int", "float"):
+            allowed_types = (int,) if self.kind == "int" else (int, float)
+            if isinstance(value, bool) or not isinstance(value, allowed_types):
+                return False  # before any comparison: "ten" or None is refused, not a TypeError
+            if self.kind == "float" and (not -1e300 < value < 1e300):
+                return False  # nan, inf, and ints too large for a float
             above_low = value > self.low if self.low_open else value >= self.low
-            return ok and not math.isnan(value) and above_low and value <= self.high
+            return above_low and value <= self.high
         if self.kind == "bool":
             return isinstance(value, bool)
         if self.kind == "choice":
@@ -165,7 +167,7 @@ class RunConfig:
         raw = self.to_dict()
         for item in overrides:
             apply_override(raw, item)
-        return from_dict(raw, source=self.source, name_default=self.run.name)
+        return _from_dict_blaming_overrides(raw, self.source, self.run.name, overrides)
 
     def replace_sections(self, **changes: Mapping[str, Any]) -> RunConfig:
         """Return a copy with some keys of some sections changed (validated), e.g.
@@ -215,7 +217,7 @@ def load_config(path: str | Path, overrides: Iterable[str] = ()) -> RunConfig:
         raise ConfigError(f"{file}: invalid TOML: {exc}") from None
     for item in overrides:
         apply_override(raw, item, source=str(file))
-    return from_dict(raw, source=str(file), name_default=file.stem)
+    return _from_dict_blaming_overrides(raw, str(file), file.stem, overrides)
 
 
 def loads_config(text: str, source: str = "<string>", overrides: Iterable[str] = ()) -> RunConfig:
@@ -225,7 +227,22 @@ def loads_config(text: str, source: str = "<string>", overrides: Iterable[str] =
         raise ConfigError(f"{source}: invalid TOML: {exc}") from None
     for item in overrides:
         apply_override(raw, item, source=source)
-    return from_dict(raw, source=source, name_default=Path(source).stem)
+    return _from_dict_blaming_overrides(raw, source, Path(source).stem, overrides)
+
+
+def _from_dict_blaming_overrides(raw: dict[str, Any], source: str, name_default: str, overrides: Iterable[str]) -> RunConfig:
+    """``from_dict``, whose error names the ``--set`` item when the bad key came from one."""
+    try:
+        return from_dict(raw, source=source, name_default=name_default)
+    except ConfigError as exc:
+        message = str(exc)
+        for item in overrides:
+            parts, _ = parse_override(item)
+            section, key = (f"[{parts[0]}] ", parts[1]) if len(parts) == 2 else ("", parts[0])
+            blamed = (f"{section}{key} ", f"{section}{key}=", f"{section}unknown key {key!r}")
+            if any(message.startswith(f"{source}: {start}") for start in blamed):
+                raise ConfigError(f"--set {item.strip()}: {message[len(source) + 2:]}") from None
+        raise
 
 
 def default_config(**sections: Mapping[str, Any]) -> RunConfig:
@@ -262,7 +279,7 @@ def from_dict(raw: Mapping[str, Any], source: str = "<dict>", name_default: str 
 
 def _check_name(name: str, source: str) -> None:
     bad = set(name) & set('/\\:*?"<>| \t\n')
-    if bad or name in (".", "..") or name.startswith("."):
+    if bad or not name.isprintable() or name in (".", "..") or name.startswith("."):
         raise ConfigError(
             f"{source}: [run] name = {name!r} is invalid; allowed: letters, digits, '-', '_', '.' (not leading), no spaces or slashes"
         )
@@ -356,46 +373,27 @@ def apply_override(raw: dict[str, Any], item: str, source: str = "--set") -> Non
 
 # --------------------------------------------------------------------------- writing
 def dump_toml(data: Mapping[str, Any], header: str = "") -> str:
-    """A small TOML writer: top-level tables of scalars, arrays and inline tables (what configs hold)."""
-    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
-    tables = []
-    for key, value in data.items():
-        if isinstance(value, Mapping):
-            tables.append((key, value))
-        else:
-            lines.append(f"{_key(key)} = {_value(value)}")
-    for name, table in tables:
-        lines.append("")
-        lines.append(f"[{_key(name)}]")
-        for key, value in table.items():
-            lines.append(f"{_key(key)} = {_value(value)}")
-    return "\n".join(lines) + "\n"
+    """TOML text of a config mapping (written by ``tomli_w``, so any string, control characters
+    included, reads back as written); ``header`` becomes comment lines. None is written as "none",
+    which the loader reads back as None."""
+    import tomli_w
+
+    comments = []
+    for line in header.splitlines():
+        printable = "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in line)
+        comments.append(f"# {printable}" if printable else "#")
+    body = tomli_w.dumps(_plain(dict(data)))
+    return "\n".join(comments) + ("\n\n" if comments else "") + body
 
 
-def _key(key: str) -> str:
-    return key if key.replace("_", "").replace("-", "").isalnum() else _value(key)
-
-
-def _value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        escaped = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
-        return f'"{escaped}"'
+def _plain(value: Any) -> Any:
+    """``value`` with None as "none", tuples as lists and numpy scalars as Python ones."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_value(v) for v in value) + "]"
-    if isinstance(value, Mapping):  # an inline table, e.g. algo.batch_size = { initial = 32, ... }
-        return "{ " + ", ".join(f"{_key(k)} = {_value(v)}" for k, v in value.items()) + " }"
+        return [_plain(v) for v in value]
     if value is None:
-        return '"none"'
-    if hasattr(value, "item"):  # numpy scalar
-        return _value(value.item())
-    raise ValueError(f"cannot write {value!r} ({type(value).__name__}) as TOML")
+        return "none"
+    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
+        return value.item()
+    return value

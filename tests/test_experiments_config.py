@@ -1,5 +1,6 @@
 """Run configs: shipped files load, mistakes are one-line errors naming file, key and allowed values."""
 
+import json
 from pathlib import Path
 
 import pytest
@@ -143,3 +144,35 @@ def test_dump_toml_values():
 
     data = tomllib.loads(text)
     assert data == {"a": 1, "t": {"x": 1.5, "s": 'q"uote', "l": [1, 2], "b": True, "n": "none", "d": {"k": 2}}}
+
+
+@pytest.mark.parametrize(
+    "item, allowed",
+    [
+        ("run.max_minutes=ten", "allowed: a number in [0, 10000000]"),
+        ("eval.confidence=high", "allowed: a number in [0.5, 0.999]"),
+        ("run.residual_scale=half", "allowed: a number in (0, 1]"),
+        ("run.episodes=1e400", "allowed: an integer"),
+        ("env.depth_m=\"x\"", "allowed: a number in [0.0, 11000.0]"),
+        ("env.depht_m=3", "did you mean 'depth_m'?"),
+    ],
+)
+def test_a_bad_set_value_is_blamed_on_the_set_item(item, allowed):
+    with pytest.raises(ConfigError) as raised:
+        load_config("quick", [item])
+    message = str(raised.value)
+    assert message.startswith(f"--set {item}: ") and allowed in message, message
+
+
+@pytest.mark.parametrize("text", ["first\rsecond", "tab\there", "bell\x07 and nul-free \x1b[31m", 'quote " back \\ slash'])
+def test_any_string_round_trips_through_the_written_toml(tmp_path, text):
+    cfg = load_config("quick", [f"run.description={json.dumps(text)}"])
+    assert cfg.run.description == text
+    path = tmp_path / "config.toml"
+    path.write_text(cfg.to_toml(header=f"command: rostrack train quick --set run.description={text}"), encoding="utf-8")
+    assert load_config(path).to_dict() == cfg.to_dict()
+
+
+def test_a_control_character_in_the_run_name_is_refused():
+    with pytest.raises(ConfigError, match=r"\[run\] name = 'a\\rb' is invalid"):
+        load_config("quick", ['run.name="a\\rb"'])
