@@ -49,10 +49,15 @@ class EvaluationResult:
     first_termination: np.ndarray  # [episodes] step number of the first termination, 0 if none
     returns: np.ndarray  # [episodes] summed reward over all steps (tracker 0)
     final_target_errors: np.ndarray  # [episodes, M] metres per target after the last step
+    collisions: np.ndarray  # [episodes] steps on which two trackers were closer than tracker_collision_km
     seed: int
     wall_s: float = 0.0
     trajectories: dict[str, np.ndarray] | None = None  # tracker [E,T+1,N,2], estimate/target [E,T+1,M,2] km
     meta: dict[str, Any] = field(default_factory=dict)
+
+    def collision_fraction(self) -> float:
+        """Fraction of episodes with at least one step of two trackers in collision."""
+        return float(np.mean(self.collisions > 0))
 
     def lost_fraction(self, threshold_m: float = LOST_THRESHOLD_M) -> float:
         """Fraction of targets (over episodes x targets) whose final error exceeds ``threshold_m``."""
@@ -65,6 +70,14 @@ class EvaluationResult:
     @property
     def steps(self) -> int:
         return self.errors.shape[1]
+
+
+def _collided(tracker_pos: np.ndarray, collision_km: float) -> np.ndarray:
+    """[B] bool: some pair of trackers of the env closer than ``collision_km`` (``[B, N, 2]`` km)."""
+    gaps = np.linalg.norm(tracker_pos[:, :, None, :] - tracker_pos[:, None, :, :], axis=-1)
+    n = tracker_pos.shape[1]
+    gaps[:, np.arange(n), np.arange(n)] = np.inf
+    return (gaps < collision_km).any(axis=(1, 2))
 
 
 def _call_policy(policy: Callable, obs: np.ndarray) -> np.ndarray:
@@ -106,6 +119,7 @@ def evaluate_policy(
     returns = np.zeros(episodes)
     n, m = config.num_trackers, config.num_targets
     final_target = np.zeros((episodes, m))
+    collisions = np.zeros(episodes, dtype=np.int64)
     traj = None
     if keep:
         traj = {
@@ -145,6 +159,8 @@ def evaluate_policy(
             now = term[:, 0] & ~done_any
             first_term[start : start + b][now] = t + 1
             done_any |= term[:, 0]
+            if n > 1:
+                collisions[start : start + b] += _collided(venv.world.state.tracker_pos, config.tracker_collision_km)
             record_state(t + 1, info)
         final_target[start : start + b] = info["error_m"]
         terminated[start : start + b] = done_any
@@ -157,6 +173,7 @@ def evaluate_policy(
         first_termination=first_term,
         returns=returns,
         final_target_errors=final_target,
+        collisions=collisions,
         seed=seed,
         wall_s=time.perf_counter() - start_time,
         trajectories=traj,
@@ -222,6 +239,8 @@ def summarize(
         entry: dict[str, Any] = {
             "initial_error_iqm_m": metrics.iqm(res.initial_errors),
             "terminated_episodes": int(res.terminated.sum()),
+            "lost_target_fraction": res.lost_fraction(),  # final error above LOST_THRESHOLD_M
+            "collision_episodes": int((res.collisions > 0).sum()),
             "mean_return": float(res.returns.mean()),
             "final_error_iqm_m": metrics.iqm(res.errors[:, -1]),
             "windows": {},
@@ -263,6 +282,8 @@ def save_result(result: EvaluationResult, folder: Any) -> dict[str, str]:
         terminated=result.terminated,
         first_termination=result.first_termination,
         returns=result.returns,
+        final_target_errors=result.final_target_errors,
+        collisions=result.collisions,
         seed=result.seed,
     )
     return {"errors": str(errors_path), "episodes": str(extras)}

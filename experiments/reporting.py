@@ -9,6 +9,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from experiments.evaluation import LOST_THRESHOLD_M
+
 
 def _ci(d: Mapping[str, float] | None, fmt: str = "{:.2f}", scale: float = 1.0, signed: bool = False) -> str:
     if not d:
@@ -50,12 +52,16 @@ def summary_tables(summary: Mapping[str, Any]) -> str:
         lines.append("")
     lines.append("**Episodes**")
     lines.append("")
-    lines.append("| policy | IQM error after reset (m) | IQM error at the last step (m) | terminated episodes | mean return |")
-    lines.append("|---|---:|---:|---:|---:|")
+    lines.append(
+        "| policy | IQM error after reset (m) | IQM error at the last step (m) | terminated episodes | "
+        f"targets lost (> {LOST_THRESHOLD_M:g} m at the last step) | episodes with a tracker collision | mean return |"
+    )
+    lines.append("|---|---:|---:|---:|---:|---:|---:|")
     for name, entry in summary["policies"].items():
         lines.append(
             f"| {name} | {entry['initial_error_iqm_m']:.1f} | {entry['final_error_iqm_m']:.3f} | "
-            f"{entry['terminated_episodes']} / {summary['episodes']} | {entry['mean_return']:.1f} |"
+            f"{entry['terminated_episodes']} / {summary['episodes']} | {100 * entry['lost_target_fraction']:.1f}% | "
+            f"{entry['collision_episodes']} | {entry['mean_return']:.1f} |"
         )
     lines.append("")
     return "\n".join(lines)

@@ -109,3 +109,23 @@ def test_loop_radius_study_tiny():
     assert study.iqm_m[0, 1] > 2 * study.iqm_m[0, 0]
     # with 300 points the large loop is fine
     assert study.iqm_m[1, 1] < study.iqm_m[0, 1]
+
+
+def test_collisions_and_lost_targets_are_counted_per_episode(tmp_path):
+    from experiments.evaluation import _collided, evaluate_policy, save_result, summarize
+    from rostrack_mpe import TrackingConfig
+
+    pos = np.array([[[0.0, 0.0], [0.05, 0.0], [1.0, 0.0]], [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]]])
+    assert _collided(pos, 0.08).tolist() == [True, False]
+    # trackers start within 2 km of each other, so with a 5 km collision radius every step counts
+    config = TrackingConfig(num_trackers=2, num_targets=2, tracker_collision_km=5.0)
+    straight = evaluate_policy(lambda obs: np.zeros(obs.shape[:2] + (1,)), config, episodes=4, steps=5, name="straight")
+    assert straight.collisions.tolist() == [5, 5, 5, 5]
+    apart = evaluate_policy(lambda obs: np.zeros(obs.shape[:2] + (1,)), config.replace(tracker_collision_km=0.001), episodes=4, steps=5)
+    assert apart.collisions.tolist() == [0, 0, 0, 0]
+    summary = summarize([straight], reference=None, reps=50)
+    entry = summary["policies"]["straight"]
+    assert entry["collision_episodes"] == 4
+    assert entry["lost_target_fraction"] == float(np.mean(straight.final_target_errors > 50.0))
+    saved = np.load(save_result(straight, tmp_path)["episodes"])
+    assert saved["collisions"].tolist() == [5, 5, 5, 5] and saved["final_target_errors"].shape == (4, 2)
