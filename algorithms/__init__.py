@@ -9,14 +9,18 @@
     actions = model.predict(obs)                      # deterministic: tanh(mean)
     model.save("saca.pt"); model = SAC.load("saca.pt")
 
+A checkpoint records the env (``config.env_id``, ``config.env_kwargs``): ``SAC.load(path).learn(n)``
+goes on training on that env, and ``predict`` of a residual learner returns the env's action. Every
+file carries a SHA-256 digest checked on load (``CorruptCheckpointError`` if it does not match).
+
 Layout: ``base.py`` (config fields, loop, acting, checkpoints), one file per algorithm
 (``ddpg.py``, ``td3.py``, ``sac.py``), ``networks.py``, ``optim.py``, ``buffer.py``, ``noise.py``,
 ``schedules.py``, ``multiagent.py`` (parameter sharing / centralised critics), ``logger.py``,
 ``checkpoint.py``, ``envs.py`` (Gymnasium adapter and a toy task).
 """
 
-from algorithms.base import EnvSpec, NonFiniteLossError, OffPolicyConfig, OffPolicyLearner
-from algorithms.checkpoint import latest_checkpoint
+from algorithms.base import EnvSpec, NonFiniteLossError, OffPolicyConfig, OffPolicyLearner, read_checkpoint
+from algorithms.checkpoint import CorruptCheckpointError, latest_checkpoint
 from algorithms.ddpg import DDPG, DDPGConfig
 from algorithms.envs import GymVectorEnv, TargetMatchVectorEnv, make_vector_env
 from algorithms.schedules import BatchSizeSchedule, ExponentialDecay
@@ -46,18 +50,20 @@ def make_learner(name: str, config: OffPolicyConfig | dict | None = None, env=No
     return cls(config, env)
 
 
-def load_learner(path, env=None) -> OffPolicyLearner:
-    """Load a checkpoint of any of the algorithms (file, or directory of checkpoints)."""
+def load_learner(path, env=None, *, env_kwargs: dict | None = None) -> OffPolicyLearner:
+    """Load a checkpoint of any of the algorithms (file, or directory of checkpoints); the
+    arguments are those of ``OffPolicyLearner.load``."""
     from algorithms import checkpoint as ckpt
 
     file = ckpt.resolve(path)
-    state = ckpt.from_saveable(ckpt.load(file))
-    return _lookup(state.get("algorithm"))._from_state(state, file, env)
+    state = read_checkpoint(file)
+    return _lookup(state["algorithm"])._from_state(state, file, env, env_kwargs)
 
 
 __all__ = [
     "ALGORITHMS",
     "BatchSizeSchedule",
+    "CorruptCheckpointError",
     "DDPG",
     "DDPGConfig",
     "EnvSpec",
@@ -76,4 +82,5 @@ __all__ = [
     "load_learner",
     "make_learner",
     "make_vector_env",
+    "read_checkpoint",
 ]

@@ -16,7 +16,9 @@ section 3), with per-env auto-reset instead of the public code's "any env done s
 5. every ``log_every_episodes`` write a row of scalars (``algorithms.logger``) and call the callback;
 6. every ``checkpoint_every_episodes`` write a checkpoint.
 
-Resuming. A checkpoint holds networks, optimisers, log alpha, counters, every generator state
+Resuming. A checkpoint holds the learner config (with ``env_id`` and ``env_kwargs``: the env it
+trains on, so ``load`` rebuilds exactly that env), networks, optimisers, log alpha, counters (with
+``elapsed_s``, the wall seconds spent in ``learn`` over all sessions), every generator state
 (replay sampling, random actions, noise, torch sampling), the episode statistics and, unless
 ``checkpoint_replay_buffer=False``, the replay buffer. If the env offers ``get_state()`` /
 ``set_state()`` (``rostrack_mpe``'s vector env does), its state and the current observations go in
@@ -31,6 +33,15 @@ a checkpoint when it returns (for such envs one more sync point, so that continu
 process and resuming from that file agree). ``save()`` outside the loop stores the same state; for
 an env without ``get_state`` the learner loaded from it starts the next sync point's episodes.
 
+Reading a checkpoint (``read_checkpoint``) verifies its digest (``algorithms.checkpoint``), its
+keys and that its weights are finite; anything else is a one-line ``CorruptCheckpointError``. A
+resume whose newest checkpoint is damaged sets that file aside (``.damaged``), says so, and
+continues from the newest intact one; a resume whose env or config differs from the checkpoint's
+is refused, naming the fields. Learner-state formats (``CHECKPOINT_FORMAT``, the payload's
+``format`` key): 2 records the env and ``elapsed_s``; 1 (no file header, no ``elapsed_s``,
+``env_kwargs={}``) still loads for ``predict``, with ``load(path, env_kwargs=...)`` giving the env
+it was trained on, and cannot be resumed.
+
 A loss or a network's parameters that turn NaN or infinite stop training with
 ``NonFiniteLossError`` (naming the gradient step and the loss or network); both are checked once per
 update round, before anything can be checkpointed, so the last checkpoint on disk is the last good
@@ -43,6 +54,7 @@ import dataclasses
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,7 +70,13 @@ from algorithms.schedules import BatchSizeSchedule
 
 DELAY_UNITS = ("gradient_step", "update_round")
 VECTOR_ENV_ATTRIBUTES = ("num_envs", "num_agents", "single_observation_space", "single_action_space", "reset", "step")
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
+READABLE_FORMATS = (1, 2)
+ENV_FIELDS = ("env_id", "env_kwargs")  # the config fields that define the env (compared by algorithms.envs)
+STATE_KEYS = (
+    "format", "algorithm", "config", "spec", "networks", "optimizers", "extra", "counters", "rng", "stats",
+    "loss_sums", "loss_counts", "obs", "env_state", "replay_buffer",
+)  # fmt: skip
 
 Callback = Callable[["OffPolicyLearner", dict], Any]
 
@@ -126,6 +144,9 @@ class OffPolicyConfig:
     actor_hidden_sizes: tuple[int, ...] = (64, 32)
     critic_hidden_sizes: tuple[int, ...] = (64, 32)
     multi_agent: str = "shared"  # "shared" (parameter sharing) or "centralised" (MADDPG critics)
+    # "mlp" (the paper's), or "deepsets": per-entity encoders pooled over targets and other trackers,
+    # one policy for any N x M (algorithms.entities; tracking env, paper layout, "shared" only)
+    network: str = "mlp"
 
     # --- optimisation (Table I)
     gamma: float = 0.99
@@ -175,6 +196,9 @@ class OffPolicyConfig:
                 raise ValueError(f"{name}={sizes!r} is invalid; allowed: a non-empty sequence of integers >= 1")
             object.__setattr__(self, name, tuple(sizes))
         check_choice(self, "multi_agent", MULTI_AGENT_MODES)
+        check_choice(self, "network", ("mlp", "deepsets"))
+        if self.network == "deepsets" and self.multi_agent != "shared":
+            raise ValueError(f"network='deepsets' needs multi_agent='shared'; got multi_agent={self.multi_agent!r}")
         check_float(self, "gamma", 0.0, 1.0)
         check_float(self, "tau", 0.0, 1.0, low_open=True)
         check_float(self, "actor_lr", 0.0, math.inf, low_open=True)
@@ -262,6 +286,38 @@ def _derived_seed(seed: int, *keys: int) -> int:
     return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0])
 
 
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """The learner state in checkpoint file ``path``, verified: digest (format 2), keys, a known
+    format and finite weights; ``CorruptCheckpointError`` (one line, naming the file) otherwise."""
+    path = Path(path)
+    state = ckpt.from_saveable(ckpt.load(path))
+    missing = [key for key in STATE_KEYS if key not in state] if isinstance(state, dict) else list(STATE_KEYS)
+    if missing:
+        raise ckpt.CorruptCheckpointError(path, f"it holds no learner state (missing {', '.join(missing)})")
+    if state["format"] not in READABLE_FORMATS:
+        readable = " and ".join(map(str, READABLE_FORMATS))
+        raise ValueError(f"checkpoint {path} has learner-state format {state['format']!r}; this code reads {readable}")
+    for name, weights in state["networks"].items():
+        if not (isinstance(weights, torch.Tensor) and bool(torch.isfinite(weights).all())):
+            raise ckpt.CorruptCheckpointError(path, f"non-finite weights in {name}")
+    return state
+
+
+def newest_intact_checkpoint(directory: str | os.PathLike) -> tuple[Path, dict, list[ckpt.CorruptCheckpointError]] | None:
+    """The newest checkpoint in ``directory`` that reads intact, its state, and the errors of the
+    newer ones that did not; None if there is no checkpoint. A ValueError if none is intact."""
+    damaged: list[ckpt.CorruptCheckpointError] = []
+    found = ckpt.list_checkpoints(directory)
+    for path in reversed(found):
+        try:
+            return path, read_checkpoint(path), damaged
+        except ckpt.CorruptCheckpointError as exc:
+            damaged.append(exc)
+    if damaged:
+        raise ValueError(f"cannot resume: no intact checkpoint in {directory} ({'; '.join(map(str, damaged))})")
+    return None
+
+
 class OffPolicyLearner:
     """Base of DDPG, TD3 and SAC: builds the learner for an env, runs the loop, acts, saves, loads.
 
@@ -294,6 +350,10 @@ class OffPolicyLearner:
             spec = env_spec
             self._check_env_rows(self.env)
         self.spec = spec
+        from algorithms.envs import residual_composer
+
+        # predict's actor output -> the env's action (a residual env's base path plus the correction)
+        self.to_env_action = residual_composer(config.env_id, config.env_kwargs)
         self.layout = make_layout(config.multi_agent, spec.num_agents, spec.obs_dim, spec.action_dim, self.device)
 
         # independent streams from the one seed: replay sampling, random-phase actions, exploration
@@ -322,6 +382,9 @@ class OffPolicyLearner:
         self._pending_env_state = None
         self._loss_sums: dict[str, torch.Tensor] = {}
         self._loss_counts: dict[str, int] = {}
+        self._elapsed_s = 0.0  # wall seconds in learn() before the running call, over all sessions
+        self._learn_started: float | None = None  # perf_counter() at the start of the running learn()
+        self._unknown_env: str | None = None  # why learn and save must refuse (a format-1 checkpoint without its env)
 
     # --- hooks of the algorithms
 
@@ -389,12 +452,20 @@ class OffPolicyLearner:
 
     def _require_env(self):
         if self.env is None:
+            if self._unknown_env is not None:
+                raise ValueError(self._unknown_env)
             env = self._make_env()
             if EnvSpec.from_env(env) != self.spec:
                 raise ValueError(f"config.env_id builds an env with {EnvSpec.from_env(env)}, the learner has {self.spec}")
             self._check_env_rows(env)
             self.env = env
         return self.env
+
+    @property
+    def elapsed_s(self) -> float:
+        """Wall seconds spent in ``learn``, summed over sessions (restored from a checkpoint)."""
+        running = 0.0 if self._learn_started is None else time.perf_counter() - self._learn_started
+        return self._elapsed_s + running
 
     @property
     def env_is_stateful(self) -> bool:
@@ -419,12 +490,15 @@ class OffPolicyLearner:
         checkpoint_dir: str | os.PathLike | None = None,
         resume: bool = False,
         progress_bar: bool = False,
+        on_message: Callable[[str], Any] | None = None,
     ) -> OffPolicyLearner:
         """Train until ``total_episodes`` env-episodes have finished in all (counting any before a resume).
 
         ``callback(learner, row)`` runs after every logged row (``row``: the scalars by name plus
         ``"episodes"``); returning ``False`` stops training. With ``resume=True`` and a checkpoint in
-        ``checkpoint_dir``, training continues from the newest one (the config must be equal).
+        ``checkpoint_dir``, training continues from the newest intact one (config and env must be
+        equal); damaged newer ones are renamed ``*.damaged`` and reported to ``on_message``
+        (default: ``warnings.warn``).
         Scheduled checkpoints and a final one go to ``checkpoint_dir`` when given; without
         ``resume`` it must not hold checkpoints from beyond this learner's episode count (another
         run's, which pruning would keep in place of this run's).
@@ -436,9 +510,15 @@ class OffPolicyLearner:
         latest = None if checkpoint_dir is None else ckpt.latest_checkpoint(checkpoint_dir)
         resumed_at = None
         if resume and latest is not None:
-            state = ckpt.from_saveable(ckpt.load(latest))
-            self._check_compatible(state)
-            self._load_state(state)
+            path, state, damaged = self._resume_point(checkpoint_dir)
+            for exc in damaged:
+                exc.path.rename(exc.path.with_name(exc.path.name + ".damaged"))
+                message = f"{exc}; renamed it to {exc.path.name}.damaged and resumed from {path.name}"
+                if on_message is None:
+                    warnings.warn(message, stacklevel=2)
+                else:
+                    on_message(message)
+            self._restore(state, path)
             resumed_at = self.num_episodes
         elif latest is not None and (other := ckpt.checkpoint_episodes(latest)) > self.num_episodes:
             raise ValueError(
@@ -458,6 +538,7 @@ class OffPolicyLearner:
         logger = TrainLogger(log_dir, total_episodes, self.num_episodes, progress_bar, resume_episodes=resumed_at)
         clock = {"time": time.perf_counter(), "env_steps": self.num_env_steps, "gradient_steps": self.num_gradient_steps}
         last_saved = self.num_episodes if resumed_at is not None else None
+        self._learn_started = time.perf_counter()
         try:
             while self.num_episodes < total_episodes:
                 finished = self._collect_step(env)
@@ -480,8 +561,22 @@ class OffPolicyLearner:
             if checkpoint_dir is not None and last_saved != self.num_episodes:
                 self._checkpoint(checkpoint_dir)
         finally:
+            self._elapsed_s, self._learn_started = self.elapsed_s, None
             logger.close()
         return self
+
+    def check_resume(self, checkpoint_dir: str | os.PathLike) -> Path | None:
+        """The checkpoint ``learn(resume=True)`` would continue from, or None if the folder holds
+        none; raises what that resume would (damaged checkpoints only if none is intact, another
+        algorithm, config or env). Lets a caller refuse before it writes anything."""
+        found = self._resume_point(checkpoint_dir)
+        return None if found is None else found[0]
+
+    def _resume_point(self, checkpoint_dir: str | os.PathLike):
+        found = newest_intact_checkpoint(checkpoint_dir)
+        if found is not None:
+            self._check_compatible(found[1], found[0])
+        return found
 
     def _collect_step(self, env) -> int:
         """Act, step the env, store the transitions; returns the number of episodes that finished."""
@@ -612,18 +707,24 @@ class OffPolicyLearner:
         the same leading shape and last axis ``action_dim``. Evaluation uses ``deterministic=True``:
         mu(o) for DDPG/TD3, tanh(mean) for SAC. ``deterministic=False`` samples the SAC policy, or
         adds Gaussian noise of the current exploration scale for DDPG/TD3, from generators separate
-        from training's."""
+        from training's. For a residual env (``env_kwargs["residual_base"]``) the result is the env's
+        action, ``rostrack_mpe.residual.compose(base(obs), output, scale)``, not the correction."""
         array = np.asarray(obs, dtype=np.float32)
-        if array.ndim not in (1, 2, 3) or array.shape[-1] != self.spec.obs_dim:
+        entity_layout = getattr(self, "entity_layout", None)  # network="deepsets": any N x M (set_entity_layout)
+        obs_dim = self.spec.obs_dim if entity_layout is None else entity_layout.obs_dim
+        if array.ndim not in (1, 2, 3) or array.shape[-1] != obs_dim:
             raise ValueError(
-                f"obs has shape {array.shape}; expected [obs_dim], [N, obs_dim] or [B, N, obs_dim] with obs_dim={self.spec.obs_dim}"
+                f"obs has shape {array.shape}; expected [obs_dim], [N, obs_dim] or [B, N, obs_dim] with obs_dim={obs_dim}"
             )
         batched = array.reshape((1,) * (3 - array.ndim) + array.shape)
         if self.config.multi_agent == "centralised" and batched.shape[1] != self.spec.num_agents:
             raise ValueError(
                 f"with per-tracker actors the tracker axis must have {self.spec.num_agents} entries; got shape {array.shape}"
             )
-        actions = self._act(np.ascontiguousarray(batched), "deterministic" if deterministic else "sample")
+        batched = np.ascontiguousarray(batched)
+        actions = self._act(batched, "deterministic" if deterministic else "sample")
+        if self.to_env_action is not None:
+            actions = self.to_env_action(batched, actions)
         return actions.reshape(array.shape[:-1] + (self.spec.action_dim,))
 
     # --- checkpoints
@@ -633,34 +734,75 @@ class OffPolicyLearner:
         return ckpt.atomic_save(self._state_dict(include_replay_buffer), path)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, env=None) -> OffPolicyLearner:
+    def load(cls, path: str | os.PathLike, env=None, *, env_kwargs: dict | None = None) -> OffPolicyLearner:
         """A learner from a checkpoint file, or from the newest checkpoint in a directory.
 
-        Without ``env`` the learner can ``predict`` at once; ``learn`` builds the env from the config.
+        Without ``env`` the learner can ``predict`` at once; ``learn`` builds the env the checkpoint
+        records (``config.env_id``, ``config.env_kwargs``). ``env_kwargs`` is the env of a format-1
+        checkpoint, which records none (without it such a learner refuses to ``learn``); for a
+        format-2 one it must describe the recorded env (a check, e.g. against a run's config file).
         """
         path = ckpt.resolve(path)
-        return cls._from_state(ckpt.from_saveable(ckpt.load(path)), path, env)
+        return cls._from_state(read_checkpoint(path), path, env, env_kwargs)
 
     @classmethod
-    def _from_state(cls, state: dict, path: Path, env=None) -> OffPolicyLearner:
-        """A learner from the checkpoint ``state`` read from ``path``."""
-        if state.get("algorithm") != cls.name:
-            raise ValueError(f"{path} holds a {state.get('algorithm')!r} learner, not {cls.name!r}")
-        learner = cls(cls.config_class.from_dict(state["config"]), env=env, spec=EnvSpec(**state["spec"]))
-        learner._load_state(state)
+    def _from_state(cls, state: dict, path: Path, env=None, env_kwargs: dict | None = None) -> OffPolicyLearner:
+        """A learner from the verified checkpoint ``state`` read from ``path``."""
+        from algorithms.envs import env_differences
+
+        if state["algorithm"] != cls.name:
+            raise ValueError(f"{path} holds a {state['algorithm']!r} learner, not {cls.name!r}")
+        config = state["config"]
+        if env_kwargs is not None and state["format"] == 1:
+            config = {**config, "env_kwargs": env_kwargs}
+        elif env_kwargs is not None:
+            differing = env_differences((config["env_id"], config["env_kwargs"]), (config["env_id"], env_kwargs))
+            if differing:
+                raise ValueError(f"{path} records another env than the one given: it differs in {', '.join(differing)}")
+        learner = cls(cls.config_class.from_dict(config), env=env, spec=EnvSpec(**state["spec"]))
+        if state["format"] == 1 and env_kwargs is None and env is None:
+            learner._unknown_env = (
+                f"{path} is a format-1 checkpoint, which does not record its env; "
+                "pass env= or env_kwargs= to load() to train or save it"
+            )
+        learner._restore(state, path)
         return learner
 
-    def _check_compatible(self, state: dict) -> None:
-        if state.get("algorithm") != self.name:
-            raise ValueError(f"the checkpoint holds a {state.get('algorithm')!r} learner, not {self.name!r}")
+    def _restore(self, state: dict, path: Path) -> None:
+        """``_load_state``, with a state that does not fit this learner reported as corrupt."""
+        try:
+            self._load_state(state)
+        except (KeyError, TypeError, RuntimeError, ValueError, IndexError) as exc:
+            detail = " ".join(str(exc).split())[:200]
+            reason = f"its state does not fit a {self.name} learner ({type(exc).__name__}: {detail})"
+            raise ckpt.CorruptCheckpointError(path, reason) from None
+
+    def _check_compatible(self, state: dict, path: Path) -> None:
+        """Refuse to resume from ``state`` (read from ``path``) unless algorithm, env, config and sizes are this learner's."""
+        from algorithms.envs import env_differences
+
+        if state["algorithm"] != self.name:
+            raise ValueError(f"the checkpoint holds a {state['algorithm']!r} learner, not {self.name!r}")
+        saved = state["config"]
+        if state["format"] == 1:
+            raise ValueError(
+                f"cannot resume from {path}: a format-1 checkpoint does not record its env; "
+                "load it with load(path, env_kwargs=...) and call learn() on that learner"
+            )
         mine = self.config.to_dict()
-        differing = sorted(k for k in set(mine) | set(state["config"]) if mine.get(k) != state["config"].get(k))
+        differing = env_differences((saved["env_id"], saved["env_kwargs"]), (mine["env_id"], mine["env_kwargs"]))
+        if differing:
+            raise ValueError(f"cannot resume: the checkpoint's env differs in {', '.join(differing)}")
+        keys = (set(mine) | set(saved)) - set(ENV_FIELDS)
+        differing = sorted(k for k in keys if mine.get(k) != saved.get(k))
         if differing:
             raise ValueError(f"cannot resume: the checkpoint's config differs in {differing}")
         if EnvSpec(**state["spec"]) != self.spec:
             raise ValueError(f"cannot resume: the checkpoint was built for {state['spec']}, the learner for {self.spec}")
 
     def _state_dict(self, include_replay_buffer: bool | None = None) -> dict:
+        if self._unknown_env is not None:
+            raise ValueError(self._unknown_env)  # a checkpoint it wrote would claim env_kwargs={}
         for name, net in self._networks().items():
             if not bool(torch.isfinite(net.flat.data).all()):
                 raise RuntimeError(f"refusing to checkpoint non-finite parameters of {name}")
@@ -692,6 +834,7 @@ class OffPolicyLearner:
                 "log_index": self._log_index,
                 "checkpoint_index": self._checkpoint_index,
                 "sync_index": sync_index,
+                "elapsed_s": self.elapsed_s,
             },
             "rng": {
                 "torch": self.torch_generator.get_state(),
@@ -709,8 +852,6 @@ class OffPolicyLearner:
         return ckpt.to_saveable(state)
 
     def _load_state(self, state: dict) -> None:
-        if state.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"unsupported checkpoint format {state.get('format')!r}; this code reads {CHECKPOINT_FORMAT}")
         for name, net in self._networks().items():
             net.flat.data.copy_(state["networks"][name])
         for name, opt in self._optimizers().items():
@@ -721,6 +862,7 @@ class OffPolicyLearner:
         self.num_gradient_steps, self.num_rounds = c["num_gradient_steps"], c["num_rounds"]
         self._rounds_accounted, self._log_index = c["rounds_accounted"], c["log_index"]
         self._checkpoint_index, self._sync_index = c["checkpoint_index"], c["sync_index"]
+        self._elapsed_s = float(c["elapsed_s"]) if state["format"] >= 2 else 0.0  # format 1 did not record it
         self.torch_generator.set_state(state["rng"]["torch"])
         self.action_rng.bit_generator.state = state["rng"]["actions"]
         self.explore_rng.bit_generator.state = state["rng"]["explore"]

@@ -1,10 +1,21 @@
-"""Atomic checkpoint files.
+"""Checkpoint files: atomic, self-verifying.
 
-A checkpoint is one ``torch.save`` file, written to a temporary file in the target directory,
-flushed and fsynced, then renamed over the destination with ``os.replace`` (atomic on POSIX): a
-reader, or a run killed mid-write, sees the previous complete file or the new complete file, never a
-torn one. Files load with ``torch.load(weights_only=True)``: numpy arrays (replay buffer, env state,
-statistics) are stored as tensors tagged with their dtype and restored as numpy arrays.
+File format 2 (``FILE_FORMAT``): one ASCII header line, then the bytes of one ``torch.save``::
+
+    ROSTRACK-CHECKPOINT 2 sha256=<64 hex digits> bytes=<payload length>\\n
+    <payload: torch.save bytes>
+
+``load`` reads the header, checks the payload's length and SHA-256 digest, then
+``torch.load(weights_only=True)``-s it, so a flipped bit, a truncated or an empty file is a
+``CorruptCheckpointError`` naming the file, never a silently changed policy or a torch traceback. A
+file without the header is format 1 (rostrack before the digest: a bare ``torch.save`` file) and
+loads as before, unverified. What the payload of a learner holds is documented in
+``algorithms.base`` (its ``format`` key is the learner-state format, also 2).
+
+Writes go to a temporary file in the target directory, flushed and fsynced, then renamed over the
+destination with ``os.replace`` (atomic on POSIX): a reader, or a run killed mid-write, sees the
+previous complete file or the new complete file, never a torn one. Numpy arrays (replay buffer, env
+state, statistics) are stored as tensors tagged with their dtype and restored as numpy arrays.
 
 In a checkpoint directory the learners write ``checkpoint_<episodes>.pt`` (zero-padded, so names
 sort by episode) and keep the newest ``keep`` of them.
@@ -12,6 +23,8 @@ sort by episode) and keep the newest ``keep`` of them.
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
 import re
 from pathlib import Path
@@ -20,8 +33,20 @@ from typing import Any
 import numpy as np
 import torch
 
+FILE_FORMAT = 2
+MAGIC = b"ROSTRACK-CHECKPOINT "
+_ZIP = b"PK\x03\x04"  # how a format-1 file (torch.save's zip) begins
+_HEADER = re.compile(rb"ROSTRACK-CHECKPOINT (\d+) sha256=([0-9a-f]{64}) bytes=(\d+)")
 _NDARRAY = "__ndarray__"
 _PATTERN = re.compile(r"^checkpoint_(\d+)\.pt$")
+
+
+class CorruptCheckpointError(ValueError):
+    """Checkpoint file ``path`` cannot be used: ``reason`` says why (one line)."""
+
+    def __init__(self, path: str | os.PathLike, reason: str):
+        self.path, self.reason = Path(path), reason
+        super().__init__(f"checkpoint {path} is corrupt: {reason}")
 
 
 def to_saveable(tree: Any) -> Any:
@@ -49,13 +74,20 @@ def from_saveable(tree: Any) -> Any:
 
 
 def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` via a temporary file in the same directory and ``os.replace``."""
+    """``torch.save(obj)`` behind a format-2 header to ``path``, via a temporary file in the same
+    directory and ``os.replace``."""
     path = Path(path)
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    payload = buffer.getbuffer()
+    digest = hashlib.sha256(payload).hexdigest()
+    header = f"{MAGIC.decode()}{FILE_FORMAT} sha256={digest} bytes={len(payload)}\n".encode()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
-            torch.save(obj, f)
+            f.write(header)
+            f.write(payload)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -70,8 +102,38 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
     return path
 
 
-def load(path: str | os.PathLike) -> dict:
-    return torch.load(Path(path), map_location="cpu", weights_only=True)
+def load(path: str | os.PathLike) -> Any:
+    """The object saved in ``path``: its digest verified (format 2), or as is (format 1, no header).
+    A damaged, truncated, empty or foreign file is a ``CorruptCheckpointError``."""
+    path = Path(path)
+    data = path.read_bytes()
+    if not data:
+        raise CorruptCheckpointError(path, "the file is empty")
+    if data.startswith(MAGIC):
+        header, _, payload = data.partition(b"\n")
+        match = _HEADER.fullmatch(header)
+        if match is None:
+            raise CorruptCheckpointError(path, "its ROSTRACK-CHECKPOINT header line is damaged")
+        version, digest, size = int(match.group(1)), match.group(2).decode(), int(match.group(3))
+        if version != FILE_FORMAT:
+            reason = f"its header names file format {version}; this code reads 1 and {FILE_FORMAT} (written by a newer rostrack, or damaged)"
+            raise CorruptCheckpointError(path, reason)
+        if len(payload) != size:
+            reason = f"its payload has {len(payload)} bytes, the header says {size} (truncated or damaged)"
+            raise CorruptCheckpointError(path, reason)
+        if hashlib.sha256(payload).hexdigest() != digest:
+            reason = "its SHA-256 digest does not match the header (the file changed after it was written)"
+            raise CorruptCheckpointError(path, reason)
+        what = "its payload does not load although its digest is valid"
+    elif data.startswith(_ZIP):
+        payload = data
+        what = "a format-1 file (no header) that is not a complete torch file (truncated or damaged)"
+    else:
+        raise CorruptCheckpointError(path, "not a rostrack checkpoint (neither a ROSTRACK-CHECKPOINT header nor a torch file)")
+    try:
+        return torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises RuntimeError, EOFError, UnpicklingError, ... for bad bytes
+        raise CorruptCheckpointError(path, f"{what} ({type(exc).__name__})") from None
 
 
 def checkpoint_path(directory: str | os.PathLike, episodes: int) -> Path:

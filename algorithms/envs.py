@@ -11,11 +11,14 @@ checkpointed mid-episode (see ``algorithms.base``).
 
 ``GymVectorEnv`` puts any continuous-action Gymnasium task behind this interface (N = 1), and
 ``TargetMatchVectorEnv`` is a tiny task with a known optimal policy, for smoke and learning tests.
+``make_vector_env(env_id, num_envs, **env_kwargs)`` builds any of them, and ``rostrack_mpe``'s, from
+the plain values a checkpoint records (``tracking_env_kwargs`` writes them for a tracking env).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -154,12 +157,67 @@ class TargetMatchVectorEnv:
 
 
 def make_vector_env(env_id: str, num_envs: int, **kwargs: Any):
-    """``"tracking"``: ``rostrack_mpe.tracking_v0.vector_env`` (kwargs: ``TrackingConfig`` fields);
-    ``"target-match"``: ``TargetMatchVectorEnv``; anything else: a Gymnasium id for ``GymVectorEnv``."""
+    """``"tracking"``: ``rostrack_mpe.tracking_v0.vector_env`` (kwargs: ``TrackingConfig`` fields, and
+    ``residual_base`` / ``residual_scale`` for residual actions: then it is wrapped in
+    ``rostrack_mpe.residual.ResidualVectorEnv``); ``"target-match"``: ``TargetMatchVectorEnv``;
+    anything else: a Gymnasium id for ``GymVectorEnv``."""
     if env_id == "tracking":
         from rostrack_mpe import tracking_v0
+        from rostrack_mpe.residual import ResidualVectorEnv
 
-        return tracking_v0.vector_env(num_envs=num_envs, **kwargs)
+        config, base, scale = _tracking_parts(kwargs)
+        env = tracking_v0.vector_env(num_envs=num_envs, config=config)
+        return env if base is None else ResidualVectorEnv(env, base, scale)
     if env_id == "target-match":
         return TargetMatchVectorEnv(num_envs, **kwargs)
     return GymVectorEnv(env_id, num_envs, **kwargs)
+
+
+def tracking_env_kwargs(config: Any, residual_base: str | None = None, residual_scale: float = 1.0) -> dict[str, Any]:
+    """``env_kwargs`` with which ``make_vector_env("tracking", ...)`` rebuilds exactly the env of
+    ``config`` (a ``TrackingConfig``): every field as a plain value, plus ``residual_base`` and
+    ``residual_scale`` when the actions are residuals (``residual_base`` "" or None: they are not)."""
+    kwargs = config.to_dict()
+    if residual_base:
+        kwargs.update(residual_base=residual_base, residual_scale=float(residual_scale))
+    return kwargs
+
+
+def residual_composer(env_id: str, env_kwargs: dict[str, Any]) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+    """For a residual tracking env: ``f(obs, output) -> action``, the action that env steps with for
+    a learner's output (``rostrack_mpe.residual.compose`` with its base path and scale); else None."""
+    if env_id != "tracking" or env_kwargs.get("residual_base") is None:
+        return None
+    from rostrack_mpe.residual import check_scale, compose, residual_base
+
+    config, base_name, scale = _tracking_parts(env_kwargs)
+    base, scale = residual_base(base_name, config), check_scale(scale)
+    return lambda obs, output: compose(base(obs), output, scale)
+
+
+def env_differences(saved: tuple[str, dict[str, Any]], current: tuple[str, dict[str, Any]]) -> list[str]:
+    """``"field (saved -> current)"`` for every setting in which two envs, each ``(env_id,
+    env_kwargs)``, differ. Tracking envs are compared field by field with defaults filled in, so
+    a ``TrackingConfig`` field added since a checkpoint was written counts at its default."""
+    if saved[0] != current[0]:
+        return [f"env_id ({saved[0]!r} -> {current[0]!r})"]
+    a, b = (_canonical(env_id, kwargs) for env_id, kwargs in (saved, current))
+    return [f"{key} ({a.get(key)!r} -> {b.get(key)!r})" for key in {**a, **b} if a.get(key) != b.get(key)]
+
+
+def _canonical(env_id: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    if env_id != "tracking":
+        return dict(kwargs)
+    config, base, scale = _tracking_parts(kwargs)
+    return {**config.to_dict(), "residual_base": base, "residual_scale": scale}
+
+
+def _tracking_parts(kwargs: dict[str, Any]) -> tuple[Any, str | None, float]:
+    """Tracking ``env_kwargs`` -> (``TrackingConfig``, residual base or None, residual scale)."""
+    from rostrack_mpe.config import TrackingConfig
+
+    fields = dict(kwargs)
+    base, scale = fields.pop("residual_base", None), fields.pop("residual_scale", None)
+    if base is None and scale is not None:
+        raise ValueError(f"residual_scale={scale!r} needs residual_base; allowed: residual_base='predefined' with it, or neither")
+    return TrackingConfig.from_dict(fields), base, 1.0 if scale is None else scale

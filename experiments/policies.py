@@ -10,7 +10,8 @@ Accepted specs, tried in this order:
 1. a baseline name: ``predefined`` (``rostrack_mpe.policies.PredefinedPath``), ``reference-orbit``
    (``ReferenceOrbit``), ``straight`` (``StraightRun``), ``lead`` (``LeadPath``, for moving targets
    with a velocity-carrying estimator), ``assignment`` (``AssignmentPath``, several trackers and
-   targets);
+   targets), ``predefined-truth`` (``TruthCircle``: the circle around the true target, a
+   diagnostic that reads the env's state);
 2. a path to a run folder (``runs/<name>``, holding ``config.toml`` and ``checkpoints/``), or to a
    checkpoint file inside one (``runs/<name>/checkpoints/final.pt``);
 3. the name of a shipped policy (a folder under ``experiments/checkpoints/``, same layout as a
@@ -47,8 +48,11 @@ class PolicySpec:
 
 
 class LearnedPolicy:
-    """A trained learner as a deterministic policy: ``predict(obs, deterministic=True)``, added to
-    the base path's action (``rostrack_mpe.residual.compose``) if the run learned residuals."""
+    """A trained learner as a deterministic policy: ``predict(obs, deterministic=True)``. A rostrack
+    learner of a residual run returns the env's action itself (its config records the residual
+    env; ``algorithms.base``); only for a learner without ``to_env_action`` (a stand-in that
+    returns corrections) is the run's base path added here, with the same
+    ``rostrack_mpe.residual.compose``."""
 
     def __init__(self, learner: Any, name: str, obs_dim: int, residual_base: Any = None, residual_scale: float = 1.0):
         self.learner = learner
@@ -59,11 +63,12 @@ class LearnedPolicy:
 
     @classmethod
     def of_run(cls, learner: Any, cfg: Any, name: str | None = None) -> LearnedPolicy:
-        """The policy a run config trains: its observation size and its residual base, if any. The
-        base is built from the run's own env config, so the policy stays the same function of the
-        observation on whatever env it is evaluated."""
+        """The policy a run config trains: its observation size and, for a learner that does not
+        compose residuals itself, the run's residual base. The base is built from the run's own env
+        config, so the policy stays the same function of the observation on whatever env it is
+        evaluated."""
         base = None
-        if cfg.run.residual_base:
+        if cfg.run.residual_base and getattr(learner, "to_env_action", None) is None:
             from rostrack_mpe.residual import residual_base
 
             base = residual_base(cfg.run.residual_base, cfg.env)
@@ -96,10 +101,42 @@ def baseline(name: str, config: Any) -> Any:
         "straight": StraightRun,
         "lead": LeadPath,
         "assignment": AssignmentPath,
+        "predefined-truth": TruthCircle,
     }
     policy = classes[name](config)
     policy.name = name
     return policy
+
+
+class TruthCircle:
+    """A diagnostic yardstick, not a controller: the predefined circle flown around the *true*
+    targets (it reads the env's state, which no real vehicle knows). Against ``predefined`` it shows
+    how much of the error comes from following a noisy estimate rather than from the filter."""
+
+    def __init__(self, config: Any):
+        from rostrack_mpe.policies import PredefinedPath
+
+        if config.observation_layout != "paper":
+            raise UserError("predefined-truth needs observation_layout = 'paper'")
+        self.path = PredefinedPath(config)
+        self.num_targets = config.num_targets
+        self.venv = None
+
+    def bind(self, venv: Any) -> None:
+        """The env whose true target positions it reads (evaluation calls this)."""
+        self.venv = venv
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self.venv is None:
+            raise UserError("predefined-truth reads the true targets: it runs only inside `rostrack evaluate` / `bench`")
+        state = self.venv.world.state
+        truth = np.array(obs, dtype=np.float32, copy=True)
+        offsets = state.tracker_pos[:, :, None, :] - state.target_pos[:, None, :, :]  # p - q_j, [B, N, M, 2]
+        truth[:, :, 4 : 4 + 2 * self.num_targets] = offsets.reshape(obs.shape[0], obs.shape[1], -1)
+        return self.path(truth)
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        self.path.reset(mask)
 
 
 def shipped_policies() -> list[str]:

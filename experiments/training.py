@@ -1,15 +1,19 @@
 """The one module that talks to ``algorithms/``: build, train, save and load learners.
 
 Run config -> learner config: the learner's config class (``cls.config_class``, a frozen
-dataclass with ``from_dict``) gets the ``[algo]`` table plus the fields that ``[run]`` owns
-(``RUN_OWNED``: seed, parallel envs, device, threads, logging and checkpoint cadence). The
-learner is built on ``rostrack_mpe.tracking_v0.vector_env(num_envs, config=<[env]>)`` passed in
-directly (so ``env_id``/``env_kwargs`` of the learner config are unused here).
+dataclass with ``from_dict``) gets the ``[algo]`` table, the fields that ``[run]`` owns
+(``RUN_OWNED``: seed, parallel envs, device, threads, logging and checkpoint cadence) and the
+whole env: ``env_id="tracking"``, ``env_kwargs`` = every ``[env]`` field plus ``residual_base`` /
+``residual_scale`` for a residual run (``env_kwargs``). The learner builds its env from them
+(``algorithms.envs.make_vector_env``), so every checkpoint records it: ``SAC.load(final.pt)``
+rebuilds that env, and a ``--resume`` whose env differs from the checkpoint's is refused, with or
+without config.toml. The wall-time budget counts the learner's ``elapsed_s`` (kept in every
+checkpoint, so it adds up across resumes).
 
 A run folder (``<out_dir>/<name>/``)::
 
     config.toml         the resolved run config (every default written out)
-    provenance.json     command, seed, episodes, wall time, versions, git commit, host
+    provenance.json     command, seed, episodes, wall time (the learner's elapsed_s), versions, git commit, host
     metrics.jsonl       one row per log interval (the learner's scalars; x = finished episodes)
     events.out.tfevents.*  TensorBoard (same scalars)
     checkpoints/        checkpoint_<episodes>.pt (full, for --resume) and final.pt (weights and
@@ -113,52 +117,45 @@ def learner_config(cfg: RunConfig) -> Any:
 
                 value = "cuda" if torch.cuda.is_available() else "cpu"
             values[learner_key] = value
+    values["env_id"], values["env_kwargs"] = "tracking", env_kwargs(cfg)
     try:
         return cls.config_class.from_dict(values)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{source}: [algo] {exc}") from None
 
 
-def make_env(cfg: RunConfig, num_envs: int | None = None) -> Any:
-    """The training env: the vector env of ``[env]``, wrapped for residual actions if
-    ``[run] residual_base`` names a base path."""
-    from rostrack_mpe import tracking_v0
-    from rostrack_mpe.residual import ResidualVectorEnv
+def env_kwargs(cfg: RunConfig) -> dict[str, Any]:
+    """The learner config's ``env_kwargs`` for a run: every ``[env]`` field, plus the residual base
+    and scale of ``[run]`` when it learns residuals."""
+    from algorithms.envs import tracking_env_kwargs
 
-    env = tracking_v0.vector_env(num_envs=num_envs or cfg.run.num_envs, config=cfg.env)
-    return ResidualVectorEnv(env, cfg.run.residual_base, cfg.run.residual_scale) if cfg.run.residual_base else env
+    return tracking_env_kwargs(cfg.env, cfg.run.residual_base, cfg.run.residual_scale)
+
+
+def make_env(cfg: RunConfig, num_envs: int | None = None) -> Any:
+    """The training env, as the learner builds it: the vector env of ``[env]``, wrapped for
+    residual actions if ``[run] residual_base`` names a base path."""
+    from algorithms.envs import make_vector_env
+
+    return make_vector_env("tracking", num_envs or cfg.run.num_envs, **env_kwargs(cfg))
 
 
 def build_learner(cfg: RunConfig) -> Any:
-    lcfg = learner_config(cfg)
-    return learner_class(cfg.run.algorithm)(lcfg, env=make_env(cfg))
+    """A new learner for a run; it builds its env from its config (``env_kwargs``)."""
+    return learner_class(cfg.run.algorithm)(learner_config(cfg))
 
 
-def load_learner(checkpoint: str | Path, cfg: RunConfig | None = None) -> Any:
-    """An inference-ready learner from a checkpoint file; corrupt files are a one-line UserError."""
+def load_learner(checkpoint: str | Path, cfg: RunConfig) -> Any:
+    """An inference-ready learner from a checkpoint file of the run ``cfg`` (its config.toml):
+    that config gives the env of a format-1 checkpoint and must match a format-2 one's. A damaged
+    file, another algorithm or another env is a one-line UserError."""
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
         raise UserError(f"checkpoint {checkpoint} does not exist")
-    algorithm = cfg.run.algorithm if cfg is not None else _algorithm_of(checkpoint)
-    cls = learner_class(algorithm)
     try:
-        return cls.load(checkpoint)
-    except UserError:
-        raise
-    except Exception as exc:  # torch.load raises many types for a damaged file
-        reason = " ".join(str(exc).split())[:200]
-        raise UserError(
-            f"checkpoint {checkpoint} is corrupt or not a rostrack {algorithm} checkpoint ({type(exc).__name__}: {reason})"
-        ) from None
-
-
-def _algorithm_of(checkpoint: Path) -> str:
-    try:
-        from algorithms import checkpoint as ckpt
-
-        return str(ckpt.load(checkpoint)["algorithm"])
-    except Exception as exc:
-        raise UserError(f"checkpoint {checkpoint} is corrupt or unreadable ({type(exc).__name__})") from None
+        return learner_class(cfg.run.algorithm).load(checkpoint, env_kwargs=env_kwargs(cfg))
+    except ValueError as exc:  # CorruptCheckpointError, another algorithm or format, an env unlike config.toml's
+        raise UserError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------- a run
@@ -183,15 +180,19 @@ def train_run(
         if saved.to_dict() != cfg.to_dict():
             diff = _diff(saved.to_dict(), cfg.to_dict())
             raise UserError(f"{run_dir}: --resume with a different config ({diff}); use the same config and --set values")
-    lcfg = learner_config(cfg)  # validate before touching the disk
+    learner = build_learner(cfg)  # validate before touching the disk
+    ckpt_dir = run_dir / "checkpoints"
+    if resume:  # the checkpoint is the authority on the env, with or without config.toml
+        try:
+            learner.check_resume(ckpt_dir)
+        except ValueError as exc:
+            raise UserError(f"{run_dir}: {exc}") from None
     run_dir = prepare_output_dir(run_dir, overwrite=overwrite, resume=resume, what="run folder", can_resume=True)
     (run_dir / "config.toml").write_text(
         cfg.to_toml(header=f"resolved by rostrack from {cfg.source}\ncommand: {command or '(library call)'}"), encoding="utf-8"
     )
     import torch
 
-    learner = learner_class(cfg.run.algorithm)(lcfg, env=make_env(cfg))
-    ckpt_dir = run_dir / "checkpoints"
     eval_dir = run_dir / "eval"
     periodic = _periodic_eval(cfg, eval_dir) if cfg.run.eval_every else None
     if progress:
@@ -200,16 +201,16 @@ def train_run(
     start = time.perf_counter()
     started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     commit_at_start = _git_commit()  # the code this process loaded, not what HEAD is when it ends
-    previous = _previous_wall(run_dir) if resume else 0.0
-    budget_s = cfg.run.max_minutes * 60.0 - previous if cfg.run.max_minutes else math.inf
+    budget_s = cfg.run.max_minutes * 60.0 if cfg.run.max_minutes else math.inf
     try:
         learner.learn(
             cfg.run.episodes,
-            callback=_within_budget(periodic, start, budget_s),
+            callback=_within_budget(periodic, budget_s),
             log_dir=run_dir,
             checkpoint_dir=ckpt_dir,
             resume=resume,
             progress_bar=progress is not None and sys.stderr.isatty(),
+            on_message=progress or _stderr,
         )
     except Exception as exc:
         non_finite = getattr(_algorithms(), "NonFiniteLossError", None)
@@ -230,7 +231,7 @@ def train_run(
         "stopped_by": "wall-time budget" if learner.num_episodes < cfg.run.episodes else "episodes",
         "env_steps": int(getattr(learner, "num_env_steps", 0)),
         "gradient_steps": int(getattr(learner, "num_gradient_steps", 0)),
-        "wall_s": round(previous + wall, 1),
+        "wall_s": round(learner.elapsed_s, 1),
         "wall_s_this_session": round(wall, 1),
         "started_at": started_at,
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -276,14 +277,15 @@ def final_evaluation(cfg: RunConfig, learner: Any, eval_dir: Path, progress: Cal
     return entry
 
 
-def _within_budget(callback: Callable | None, start: float, budget_s: float) -> Callable | None:
-    """``callback`` that also stops training (returns False) once ``budget_s`` seconds have passed."""
+def _within_budget(callback: Callable | None, budget_s: float) -> Callable | None:
+    """``callback`` that also stops training (returns False) once the learner's ``elapsed_s`` (all
+    sessions of the run) reaches ``budget_s``."""
     if budget_s == math.inf:
         return callback
 
     def stop_at_budget(learner: Any, row: dict) -> bool | None:
         result = callback(learner, row) if callback is not None else None
-        return False if time.perf_counter() - start >= budget_s else result
+        return False if learner.elapsed_s >= budget_s else result
 
     return stop_at_budget
 
@@ -350,11 +352,9 @@ def read_metrics(folder: str | Path) -> tuple[str, dict[str, np.ndarray], RunCon
     return folder.name, data, cfg
 
 
-def _previous_wall(run_dir: Path) -> float:
-    try:
-        return float(json.loads((run_dir / "provenance.json").read_text())["wall_s"])
-    except (OSError, ValueError, KeyError):
-        return 0.0
+def _stderr(message: str) -> None:
+    """Where a quiet run's notes go (a damaged checkpoint set aside on resume)."""
+    print(f"rostrack: {message}", file=sys.stderr)
 
 
 def _diff(a: dict, b: dict) -> str:

@@ -74,7 +74,10 @@ def _episodes(path):
 
 
 def _full_state(learner):
-    return ckpt.from_saveable(learner._state_dict())
+    """Everything a checkpoint holds but the wall time (the one thing a rerun does not repeat)."""
+    state = ckpt.from_saveable(learner._state_dict())
+    assert state["counters"].pop("elapsed_s") > 0
+    return state
 
 
 @pytest.mark.parametrize(("cls", "make_config"), ALGOS, ids=["ddpg", "td3", "sac"])
@@ -286,7 +289,9 @@ def test_resume_on_the_tracking_env(tmp_path, residual):
     tracking_v0 = pytest.importorskip("rostrack_mpe.tracking_v0")
     from rostrack_mpe.residual import ResidualVectorEnv
 
-    config = SACConfig(**{**SMALL, "env_id": "tracking", "env_kwargs": {"max_cycles": 10}})
+    env_kwargs = {"max_cycles": 10, **({"residual_base": "predefined"} if residual else {})}
+    config = SACConfig(**{**SMALL, "env_id": "tracking", "env_kwargs": env_kwargs})
+    assert isinstance(SAC(config).env, ResidualVectorEnv) is residual  # built from the config
 
     def env():
         plain = tracking_v0.vector_env(num_envs=8, max_cycles=10)
