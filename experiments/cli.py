@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=None, help="evaluation episodes (bench learn: default 100; tracking: 1000; estimators' particle curve: 300)")
     p.add_argument("--presets", default="static,easy,medium,hard,expert", help="bench tracking: comma-separated target presets ('static' for none)")
     p.add_argument("--estimators", default="ls,ekf,pf", help="bench tracking: comma-separated estimators")
-    p.add_argument("--paths", default="predefined", help="bench tracking: comma-separated baseline paths")
+    p.add_argument("--paths", default="predefined", help="bench tracking: comma-separated policies: baselines, shipped policies or run folders")
     p.add_argument("--populations", default="1x1", help="bench tracking: comma-separated trackers x targets, e.g. 1x1,3x3")
     p.add_argument("--noise-m", type=float, default=1.0, help="bench tracking: range noise sigma in metres (default 1)")
     p.add_argument("--reference", default=None, metavar="ESTIMATOR:PATH", help="bench tracking: the row every other row is compared with, per preset and population (default: the first estimator and path)")
@@ -356,6 +356,19 @@ def _choices(text: str, flag: str, allowed: Sequence[str]) -> list[str]:
     return names
 
 
+def _policy_names(text: str, flag: str) -> list[str]:
+    """Comma-separated policies: baseline names, shipped policies or run folders (each checked)."""
+    from experiments.policies import resolve_policy
+
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    if not names:
+        raise UserError(f"{flag} is empty; allowed: baselines ({', '.join(BASELINES)}), shipped policies or run folders")
+    for name in names:
+        if name not in BASELINES:
+            resolve_policy(name)  # a one-line UserError if it is none of them
+    return names
+
+
 def _bench_tracking(args: argparse.Namespace) -> str:
     """`bench estimators` and `bench tracking` (experiments.tracking_bench)."""
     from experiments import tracking_bench
@@ -372,7 +385,7 @@ def _bench_tracking(args: argparse.Namespace) -> str:
         return f"## Estimator speed\n\n{speed}\n## Particles vs error vs speed\n\n{curve}"
     presets = _choices(args.presets, "--presets", ("static", *TARGET_PRESETS))
     estimators = _choices(args.estimators, "--estimators", tuple(ESTIMATORS))
-    paths = _choices(args.paths, "--paths", BASELINES)
+    paths = _policy_names(args.paths, "--paths")
     reference = None
     if args.reference is not None:
         reference = tuple(part.strip() for part in args.reference.split(":"))

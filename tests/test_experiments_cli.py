@@ -295,12 +295,21 @@ def test_bench_tracking_prints_a_finite_table(tmp_path):
         assert cells[9] in ("lower under every metric", "higher under every metric", "depends on the metric", "no difference")
 
 
+def test_bench_tracking_flies_a_shipped_policy_beside_the_baselines(tmp_path):
+    out = tmp_path / "tracking.md"
+    proc = rostrack("bench", "tracking", "--presets", "static", "--estimators", "ls", "--paths",
+                    "predefined,saca-test2b-15m-fast", "--episodes", "4", "--out", out, cwd=tmp_path)  # fmt: skip
+    assert_ok(proc)
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| static | 1 x 1 | ls | saca-test2b-15m-fast")]
+    assert len(rows) == 2  # its accuracy row and its comparison with predefined
+
+
 @pytest.mark.parametrize(
     "args, fragment",
     [
         (["--presets", "fast"], "--presets ['fast'] unknown"),
         (["--estimators", "kalman"], "--estimators ['kalman'] unknown"),
-        (["--paths", "spiral"], "--paths ['spiral'] unknown"),
+        (["--paths", "spiral"], "policy 'spiral' not found"),
         (["--populations", "3by3"], "--populations '3by3' is invalid"),
         (["--episodes", "0"], "--episodes=0 is invalid"),
         (["--reference", "pf:spiral"], "--reference 'pf:spiral' is invalid"),
