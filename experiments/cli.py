@@ -170,6 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bootstrap-reps", type=int, default=2000)
     p.add_argument("--study-episodes", type=int, default=None, help="episodes per cell of the loop-radius study (default: min(episodes, 50))")
     p.add_argument("--workers", type=int, default=None, help="parallel training runs with --retrain (default: CPU count)")
+    p.add_argument("--beyond-episodes", type=int, default=1000, help="paired episodes per population of the 'beyond the paper' part (moving targets, teams; default 1000; 0 skips it)")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("plot", help="draw one of the paper's figures", description="Draw one figure (PNG and SVG).")
@@ -452,9 +453,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     _positive("--episodes", args.episodes)
     _positive("--bootstrap-reps", args.bootstrap_reps)
+    if args.beyond_episodes < 0:
+        raise UserError(f"--beyond-episodes={args.beyond_episodes} is invalid; allowed: an integer >= 0 (0 skips the part)")
     report = reproduce.reproduce(
         out=args.out, episodes=args.episodes, overwrite=args.overwrite, retrain=args.retrain,
         reps=args.bootstrap_reps, study_episodes=args.study_episodes, workers=args.workers, progress=_info,
+        beyond_episodes=args.beyond_episodes,
     )
     print(report)
     return 0

@@ -16,6 +16,9 @@ What it runs (``runs/reproduce/`` by default; minutes on 2 CPU cores):
    loop-radius study (Fig. 5), error per step (Fig. 7); PNG and SVG in ``figures/``.
 6. ``report.md`` with the tables, the paper's claims beside the measured numbers, and
    ``summary.json`` with everything.
+7. **Beyond the paper** (``experiments.beyond``, ``beyond_episodes`` paired episodes, 1000 by
+   default): moving targets with one tracker and teams of trackers, classical paths against the
+   shipped learned planners.
 
 ``--retrain`` first trains every shipped policy again from its recorded config (seed, episodes)
 into ``<out>/retrain/<name>/`` (in parallel, one process per run) and evaluates those instead.
@@ -136,6 +139,7 @@ def reproduce(
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
     seed: int = 1_000_000,
+    beyond_episodes: int = 1000,
 ) -> str:
     from experiments import plots, reporting, studies, training
     from experiments.compare import env_differences, run_protocol
@@ -233,9 +237,14 @@ def reproduce(
     figs["errors_200m"] = plots.error_per_step({r.name: r.errors for r in res200}, figures / "fig7b_error_per_step_200m", title=f"200 m depth: {episodes} paired episodes")
     report["figures"] = figs
     report["claims"] = claims(sum15, sum15_orbit, sum200, shapes, study)
+    beyond_text = ""
+    if beyond_episodes:
+        from experiments.beyond import beyond_the_paper
+
+        beyond_text, report["beyond_the_paper"] = beyond_the_paper(out, beyond_episodes, progress)
     report["wall_s"] = time.perf_counter() - start
     reporting.write_json(out / "summary.json", report)
-    text = render_report(report, out, labels, study)
+    text = render_report(report, out, labels, study) + ("\n" + beyond_text if beyond_text else "")
     (out / "report.md").write_text(text, encoding="utf-8")
     progress(f"wrote {out / 'report.md'} in {report['wall_s']:.0f} s")
     return text

@@ -29,7 +29,7 @@ def test_shipped_policy_files(shipped):
 
 def test_reproduce_on_shipped_checkpoints(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "8", "--bootstrap-reps", "100", "--study-episodes", "2", "--out", "rep"],
+        [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "8", "--bootstrap-reps", "100", "--study-episodes", "2", "--beyond-episodes", "4", "--out", "rep"],
         cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
@@ -49,6 +49,13 @@ def test_reproduce_on_shipped_checkpoints(tmp_path):
     errors = np.load(out / "errors" / "test2b_15m" / f"errors_{SHIPPED[0].name}.npy")
     assert errors.shape == (8, 200) and np.isfinite(errors).all()
     assert len(summary["claims"]) >= 6
+    # beyond the paper: every population, each with its classical reference and its figures
+    beyond = summary["beyond_the_paper"]["populations"]
+    assert set(beyond) == {"1x1", "3x3", "2x2", "4x4", "5x5"}
+    assert {row["path"] for row in beyond["1x1"]["rows"]} >= {"predefined", "lead", "predefined-truth"}
+    assert all(np.isfinite(row["steady_iqm"]) for population in beyond.values() for row in population["rows"])
+    assert "## Beyond the paper: moving targets and teams" in report and "### 5 x 5" in report
+    assert (out / "figures" / "beyond_errors_3x3.png").is_file() and (out / "figures" / "beyond_trajectories_5x5.png").is_file()
     # an existing report folder is refused without --overwrite
     again = subprocess.run(
         [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "2", "--out", "rep"],
