@@ -26,7 +26,8 @@ import torch
 
 from algorithms.base import OffPolicyConfig, OffPolicyLearner, check_choice, check_float, check_int, td_target
 from algorithms.multiagent import TorchBatch
-from algorithms.networks import DeterministicActor, QEnsemble, soft_update
+from algorithms.entities import EntityLearnerMixin, entity_sizes
+from algorithms.networks import DeepSetsDeterministicActor, DeepSetsQEnsemble, DeterministicActor, QEnsemble, soft_update
 from algorithms.noise import make_noise
 from algorithms.optim import FlatAdam
 from algorithms.schedules import ExponentialDecay
@@ -75,7 +76,7 @@ class DDPGConfig(OffPolicyConfig):
         return cls(**{**values, **overrides})
 
 
-class DDPG(OffPolicyLearner):
+class DDPG(EntityLearnerMixin, OffPolicyLearner):
     """Deep deterministic policy gradient over the vector tracking env."""
 
     name = "ddpg"
@@ -84,8 +85,18 @@ class DDPG(OffPolicyLearner):
 
     def _build(self, generator: torch.Generator, noise_seed: np.random.SeedSequence) -> None:
         cfg, spec, k = self.config, self.spec, self.layout.num_policies
-        self.actor = DeterministicActor(k, spec.obs_dim, spec.action_dim, cfg.actor_hidden_sizes, generator, self.device)
-        self.critic = QEnsemble(self.num_q, k, self.layout.critic_in_dim, cfg.critic_hidden_sizes, generator, self.device)
+        if cfg.network == "deepsets":  # algorithms.entities: one policy for any N x M
+            layout = self._init_entity_layout()
+            self.actor = DeepSetsDeterministicActor(
+                k, layout, spec.action_dim, cfg.actor_hidden_sizes, entity_sizes(cfg.actor_hidden_sizes), generator, self.device
+            )
+            self.critic = DeepSetsQEnsemble(
+                self.num_q, k, layout, spec.action_dim, cfg.critic_hidden_sizes, entity_sizes(cfg.critic_hidden_sizes),
+                generator, self.device,
+            )  # fmt: skip
+        else:
+            self.actor = DeterministicActor(k, spec.obs_dim, spec.action_dim, cfg.actor_hidden_sizes, generator, self.device)
+            self.critic = QEnsemble(self.num_q, k, self.layout.critic_in_dim, cfg.critic_hidden_sizes, generator, self.device)
         self.actor_target = self.actor.frozen_copy()
         self.critic_target = self.critic.frozen_copy()
         self.actor_optim = FlatAdam(self.actor.flat, cfg.actor_lr, max_grad_norm=cfg.max_grad_norm)

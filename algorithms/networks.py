@@ -264,3 +264,236 @@ class QEnsemble(_Network):
             x = x.repeat(self.num_q, 1, 1)
         q = self.net(x, detach_params=detach_params)
         return q.view(self.num_q, self.num_members, -1)
+
+
+# --- DeepSets networks over per-entity features: any number of trackers N and targets M
+
+
+def _mlp_shapes(num_members: int, sizes: Sequence[int]) -> list[tuple[int, ...]]:
+    """Parameter shapes of one ensemble MLP, laid out as ``EnsembleMLP`` lays them out."""
+    shapes: list[tuple[int, ...]] = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        if num_members == 1:
+            shapes += [(fan_in, fan_out), (fan_out,)]
+        else:
+            shapes += [(num_members, fan_in, fan_out), (num_members, 1, fan_out)]
+    return shapes
+
+
+def _ensemble_forward(layers, x: torch.Tensor, num_members: int, relu_last: bool) -> torch.Tensor:
+    """``EnsembleMLP.forward`` on the given ``(weight, bias)`` layers: ``[E or 1, rows, in] -> [E, rows, out]``,
+    with a ReLU after the last layer too when ``relu_last``."""
+    last = len(layers) - 1
+    if num_members == 1:
+        h = x[0]
+        for i, (w, b) in enumerate(layers):
+            h = torch.addmm(b, h, w)
+            if i < last or relu_last:
+                h = torch.relu_(h)
+        return h.unsqueeze(0)
+    if x.shape[0] == 1:
+        x = x.expand(num_members, -1, -1)
+    for i, (w, b) in enumerate(layers):
+        x = torch.baddbmm(b, x, w)
+        if i < last or relu_last:
+            x = torch.relu_(x)
+    return x
+
+
+def _numpy_forward(layers, x: np.ndarray, relu_last: bool) -> np.ndarray:
+    """``_ensemble_forward`` in numpy (``numpy_mlp`` with the optional last ReLU)."""
+    last = len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        x = np.matmul(x, w)
+        x += b
+        if i < last or relu_last:
+            np.maximum(x, 0.0, out=x)
+    return x
+
+
+class _DeepSetsNetwork(_Network):
+    """An ensemble of ``num_members`` DeepSets networks (Zaheer et al. 2017) on the entity tokens of
+    ``algorithms.entities.entity_features``::
+
+        phi_target(token) for every target, phi_tracker(token) for every other tracker (MLPs with a
+        ReLU on their output, shared across the entities of a kind), each set pooled by mean and by
+        max (an empty set, N = 1, pools to zeros), concatenated, [extra inputs], then rho (an MLP).
+
+    The pooled vector has ``4 * entity_sizes[-1]`` features whatever N and M are, so the same weights
+    run on any layout with the same velocity slots: ``layout`` is only how the observation is cut
+    (assignable; ``frozen_copy`` copies the current one). All parameters are views into ``self.flat``
+    (phi_target's layers, phi_tracker's, then rho's), initialised in that order like ``nn.Linear``.
+    """
+
+    def __init__(
+        self, num_members, layout, extra_dim, out_dim, hidden_sizes, entity_sizes,
+        generator=None, device="cpu", requires_grad=True,
+    ):  # fmt: skip
+        super().__init__()
+        from algorithms.entities import TRACKER_FEATURES
+
+        if num_members < 1 or not entity_sizes or min(entity_sizes) < 1 or min(hidden_sizes, default=1) < 1:
+            raise ValueError(f"invalid DeepSets network: {num_members} members, entity sizes {list(entity_sizes)}")
+        self.num_members = num_members
+        self.entity_sizes = tuple(int(s) for s in entity_sizes)
+        self.hidden_sizes = tuple(int(s) for s in hidden_sizes)
+        self.target_sizes = (layout.target_features, *self.entity_sizes)
+        self.tracker_sizes = (TRACKER_FEATURES, *self.entity_sizes)
+        self.pooled_dim = 4 * self.entity_sizes[-1]
+        self.head_sizes = (self.pooled_dim + extra_dim, *self.hidden_sizes, out_dim)
+        self._layout = layout
+        groups = (self.target_sizes, self.tracker_sizes, self.head_sizes)
+        self.flat = FlatParameters(
+            [shape for sizes in groups for shape in _mlp_shapes(num_members, sizes)], device=device, requires_grad=requires_grad
+        )
+        params, self._groups, start = self.flat.params, [], 0
+        for sizes in groups:
+            count = len(sizes) - 1
+            self._groups.append([(params[start + 2 * i], params[start + 2 * i + 1]) for i in range(count)])
+            start += 2 * count
+        self._detached_groups = [[(w.detach(), b.detach()) for w, b in layers] for layers in self._groups]
+        if self.flat.data.device.type == "cpu":
+            self._numpy_groups = [[(w.numpy(), b.numpy()) for w, b in layers] for layers in self._detached_groups]
+        for i, p in enumerate(params):
+            self.register_parameter(f"p{i}", p)
+        with torch.no_grad():
+            for layers, sizes in zip(self._groups, groups):
+                for (weight, bias), fan_in in zip(layers, sizes[:-1]):
+                    bound = 1.0 / math.sqrt(fan_in)
+                    weight.uniform_(-bound, bound, generator=generator)
+                    bias.uniform_(-bound, bound, generator=generator)
+
+    @property
+    def layout(self):
+        """The ``EntityLayout`` the observations are cut by."""
+        return self._layout
+
+    @layout.setter
+    def layout(self, layout) -> None:
+        if layout.target_features != self.target_sizes[0]:
+            raise ValueError(
+                f"layout {layout.describe()} has {layout.target_features} features per target; this network "
+                f"was built for {self.target_sizes[0]} (the estimator must carry velocity or not, as in training)"
+            )
+        self._layout = layout
+
+    def numpy_groups(self) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+        """The layers of phi_target, phi_tracker and rho as numpy arrays (live views on CPU)."""
+        if self.flat.data.device.type == "cpu":
+            return self._numpy_groups
+        return [[(w.cpu().numpy(), b.cpu().numpy()) for w, b in layers] for layers in self._detached_groups]
+
+    def _pool(self, tokens: torch.Tensor, layers) -> list[torch.Tensor]:
+        """``[E', B, K, F] -> [mean, max]``, each ``[E, B, H]``: the encoded set pooled (zeros for K = 0)."""
+        e_in, batch, count = tokens.shape[0], tokens.shape[1], tokens.shape[2]
+        if count == 0:
+            return [tokens.new_zeros((self.num_members, batch, 2 * self.entity_sizes[-1]))]
+        encoded = _ensemble_forward(layers, tokens.reshape(e_in, batch * count, -1), self.num_members, True)
+        encoded = encoded.view(self.num_members, batch, count, -1)
+        return [encoded.mean(2), encoded.amax(2)]
+
+    def _forward(self, obs: torch.Tensor, extra: torch.Tensor | None = None, detach_params: bool = False) -> torch.Tensor:
+        """rho([pooled targets, pooled trackers, extra]) for observations ``[E or 1, B, obs_dim]``
+        (and ``extra [E or 1, B, extra_dim]``): ``[E, B, out]``. The pieces are joined by one cat."""
+        from algorithms.entities import entity_features
+
+        groups = self._detached_groups if detach_params else self._groups
+        targets, trackers = entity_features(obs, self._layout)
+        pieces = self._pool(targets, groups[0]) + self._pool(trackers, groups[1])
+        if extra is not None:
+            pieces.append(extra if extra.shape[0] == self.num_members else extra.expand(self.num_members, -1, -1))
+        return _ensemble_forward(groups[2], torch.cat(pieces, -1), self.num_members, False)
+
+    def _numpy_pool(self, tokens: np.ndarray, layers) -> np.ndarray:
+        e_in, batch, count = tokens.shape[:3]
+        if count == 0:
+            return [np.zeros((self.num_members, batch, 2 * self.entity_sizes[-1]), np.float32)]
+        encoded = _numpy_forward(layers, tokens.reshape(e_in, batch * count, -1), True)
+        encoded = encoded.reshape(self.num_members, batch, count, -1)
+        total = np.add.reduce(encoded, 2)
+        total *= np.float32(1.0 / count)
+        return [total, np.maximum.reduce(encoded, 2)]
+
+    def _numpy_forward(self, obs: np.ndarray) -> np.ndarray:
+        """``_forward`` without extra inputs, in numpy (acting)."""
+        from algorithms.entities import entity_features
+
+        groups = self.numpy_groups()
+        targets, trackers = entity_features(np.asarray(obs, dtype=np.float32), self._layout)
+        pooled = np.concatenate(self._numpy_pool(targets, groups[0]) + self._numpy_pool(trackers, groups[1]), -1)
+        return _numpy_forward(groups[2], pooled, False)
+
+
+class DeepSetsGaussianActor(_DeepSetsNetwork):
+    """``SquashedGaussianActor`` on a DeepSets trunk: the same ``forward`` / ``sample`` / ``act``
+    contract (``[E or 1, batch, obs_dim]`` in, ``[E, batch, action_dim]`` out) for observations of
+    any N x M of ``layout``'s kind. rho's ``2 * action_dim`` outputs are the mean and log-std heads."""
+
+    def __init__(self, num_members, layout, action_dim, hidden_sizes, entity_sizes=(64, 64), generator=None, device="cpu", requires_grad=True):
+        super().__init__(num_members, layout, 0, 2 * action_dim, hidden_sizes, entity_sizes, generator, device, requires_grad)
+        self.action_dim = action_dim
+
+    @property
+    def _args(self):
+        return (self.num_members, self.layout, self.action_dim, self.hidden_sizes, self.entity_sizes)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self._forward(obs)
+        mean, log_std = out.split(self.action_dim, dim=-1)
+        return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    sample = SquashedGaussianActor.sample
+
+    def act(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
+        """``SquashedGaussianActor.act`` (tanh(mean), or a sample with ``rng``) in numpy."""
+        out = self._numpy_forward(obs)
+        mean = out[..., : self.action_dim]
+        if rng is None:
+            return np.tanh(mean)
+        log_std = np.clip(out[..., self.action_dim :], LOG_STD_MIN, LOG_STD_MAX)
+        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape, dtype=np.float32))
+
+
+class DeepSetsDeterministicActor(_DeepSetsNetwork):
+    """``DeterministicActor`` (mu(o) = tanh(rho(...))) on a DeepSets trunk (DDPG, TD3)."""
+
+    def __init__(self, num_members, layout, action_dim, hidden_sizes, entity_sizes=(64, 64), generator=None, device="cpu", requires_grad=True):
+        super().__init__(num_members, layout, 0, action_dim, hidden_sizes, entity_sizes, generator, device, requires_grad)
+        self.action_dim = action_dim
+
+    @property
+    def _args(self):
+        return (self.num_members, self.layout, self.action_dim, self.hidden_sizes, self.entity_sizes)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self._forward(obs))
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.tanh(self._numpy_forward(obs))
+
+
+class DeepSetsQEnsemble(_DeepSetsNetwork):
+    """``QEnsemble`` on DeepSets trunks: ``num_q`` groups of ``num_members`` Q-functions on critic
+    inputs ``x = [obs, action]`` (``[1 or num_members, batch, obs_dim + action_dim]``) returning
+    ``[num_q, num_members, batch]``. The action joins after pooling (rho's input is
+    ``[pooled, action]``); the observation part is a constant for autograd."""
+
+    def __init__(self, num_q, num_members, layout, action_dim, hidden_sizes, entity_sizes=(64, 64), generator=None, device="cpu", requires_grad=True):
+        super().__init__(num_q * num_members, layout, action_dim, 1, hidden_sizes, entity_sizes, generator, device, requires_grad)
+        self.num_q, self.num_policies, self.action_dim = num_q, num_members, action_dim
+
+    @property
+    def _args(self):
+        return (self.num_q, self.num_policies, self.layout, self.action_dim, self.hidden_sizes, self.entity_sizes)
+
+    def forward(self, x: torch.Tensor, detach_params: bool = False) -> torch.Tensor:
+        obs_dim = self.layout.obs_dim
+        if x.shape[-1] != obs_dim + self.action_dim:
+            raise ValueError(
+                f"critic input has {x.shape[-1]} features; layout {self.layout.describe()} and "
+                f"{self.action_dim} action(s) give {obs_dim + self.action_dim}"
+            )
+        if x.shape[0] != 1 and self.num_q > 1:
+            x = x.repeat(self.num_q, 1, 1)
+        q = self._forward(x[..., :obs_dim].detach(), x[..., obs_dim:], detach_params)
+        return q.view(self.num_q, self.num_policies, -1)

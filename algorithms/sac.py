@@ -29,8 +29,16 @@ import torch
 
 from algorithms.base import OffPolicyConfig, OffPolicyLearner, check_float, td_target
 from algorithms.ddpg import PUBLIC_CODE_COMMON
+from algorithms.entities import EntityLearnerMixin, entity_sizes
 from algorithms.multiagent import TorchBatch
-from algorithms.networks import FlatParameters, QEnsemble, SquashedGaussianActor, soft_update
+from algorithms.networks import (
+    DeepSetsGaussianActor,
+    DeepSetsQEnsemble,
+    FlatParameters,
+    QEnsemble,
+    SquashedGaussianActor,
+    soft_update,
+)
 from algorithms.optim import FlatAdam
 
 
@@ -71,16 +79,26 @@ class SACConfig(OffPolicyConfig):
         return base.replace(**{**values, **overrides})
 
 
-class SAC(OffPolicyLearner):
-    """Soft actor-critic with twin critics over the vector tracking env."""
+class SAC(EntityLearnerMixin, OffPolicyLearner):
+    """Soft actor-critic with twin critics over the vector tracking env (``network="deepsets"``:
+    DeepSets actor and critics over the entities, for any N x M; ``algorithms.entities``)."""
 
     name = "sac"
     config_class = SACConfig
 
     def _build(self, generator: torch.Generator, noise_seed: np.random.SeedSequence) -> None:
         cfg, spec, k = self.config, self.spec, self.layout.num_policies
-        self.actor = SquashedGaussianActor(k, spec.obs_dim, spec.action_dim, cfg.actor_hidden_sizes, generator, self.device)
-        self.critic = QEnsemble(2, k, self.layout.critic_in_dim, cfg.critic_hidden_sizes, generator, self.device)
+        if cfg.network == "deepsets":
+            layout = self._init_entity_layout()
+            self.actor = DeepSetsGaussianActor(
+                k, layout, spec.action_dim, cfg.actor_hidden_sizes, entity_sizes(cfg.actor_hidden_sizes), generator, self.device
+            )
+            self.critic = DeepSetsQEnsemble(
+                2, k, layout, spec.action_dim, cfg.critic_hidden_sizes, entity_sizes(cfg.critic_hidden_sizes), generator, self.device
+            )
+        else:
+            self.actor = SquashedGaussianActor(k, spec.obs_dim, spec.action_dim, cfg.actor_hidden_sizes, generator, self.device)
+            self.critic = QEnsemble(2, k, self.layout.critic_in_dim, cfg.critic_hidden_sizes, generator, self.device)
         self.critic_target = self.critic.frozen_copy()
         self.actor_optim = FlatAdam(self.actor.flat, cfg.actor_lr, max_grad_norm=cfg.max_grad_norm)
         self.critic_optim = FlatAdam(self.critic.flat, cfg.critic_lr, max_grad_norm=cfg.max_grad_norm)
