@@ -142,7 +142,7 @@ class TruthCircle:
 def shipped_policies() -> list[str]:
     if not SHIPPED_DIR.is_dir():
         return []
-    return sorted(p.name for p in SHIPPED_DIR.iterdir() if (p / "config.toml").is_file())
+    return sorted(p.name for p in SHIPPED_DIR.iterdir() if not p.name.startswith(".") and (p / "config.toml").is_file())  # .*: being shipped
 
 
 def find_checkpoint(run_dir: Path) -> Path:
@@ -197,6 +197,14 @@ def resolve_policy(spec: str) -> PolicySpec:
         from experiments import training
 
         learner = training.load_learner(_checkpoint, _run)
-        return LearnedPolicy.of_run(learner, _run, _name)
+        policy = LearnedPolicy.of_run(learner, _run, _name)
+        if getattr(learner, "entity_layout", None) is not None and config is not None:
+            # an entity (DeepSets) policy flies any number of trackers and targets: read this env's
+            try:
+                learner.set_entity_layout(config)
+            except ValueError as exc:
+                raise UserError(f"policy {_name!r} cannot fly this env: {exc}") from None
+            policy.obs_dim = config.obs_dim
+        return policy
 
     return PolicySpec(name=name, kind="learned", make=make, train_config=run_config, source=str(checkpoint))
