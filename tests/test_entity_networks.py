@@ -359,3 +359,29 @@ def test_deepsets_refuses_what_it_cannot_read():
     assert mlp.entity_layout is None
     with pytest.raises(ValueError, match="network='deepsets'"):
         mlp.set_entity_layout(EntityLayout(2, 2, True))
+
+
+def test_a_trained_team_policy_flies_other_team_sizes_through_the_cli_policy_path(tmp_path):
+    """The path `rostrack evaluate` and `bench tracking` use: resolve a run folder, make the
+    policy for each env it is evaluated on (2 x 2 and 4 x 4 after training on 3 x 3)."""
+    from experiments import training
+    from experiments.config import load_config
+    from experiments.evaluation import evaluate_policy
+    from experiments.policies import resolve_policy
+    from rostrack_mpe import TrackingConfig
+
+    sets = [
+        f"run.out_dir={str(tmp_path)!r}", "run.name='tiny_team'", "run.episodes=24", "run.max_minutes=0",
+        "run.log_every=8", "run.checkpoint_every=0", "env.max_cycles=10", "env.pf_particles=64",
+        "algo.random_episodes=8", "algo.batch_size=32", "algo.updates_per_round=2",
+    ]
+    run_dir = training.train_run(load_config("team3x3", sets), progress=None, final_eval=False)["run_dir"]
+    spec = resolve_policy(run_dir)
+    for n, m in ((2, 2), (4, 4)):
+        config = TrackingConfig(num_trackers=n, num_targets=m, target_preset="medium", estimator="pf", pf_particles=64)
+        result = evaluate_policy(spec.make(config), config, episodes=3, steps=5)
+        assert result.errors.shape == (3, 5) and np.isfinite(result.errors).all()
+    from experiments.errors import UserError
+
+    with pytest.raises(UserError, match="cannot fly this env"):
+        spec.make(TrackingConfig(num_trackers=2, num_targets=2))  # the LS has no velocity slots
