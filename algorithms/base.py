@@ -491,17 +491,24 @@ class OffPolicyLearner:
         resume: bool = False,
         progress_bar: bool = False,
         on_message: Callable[[str], Any] | None = None,
+        should_stop: Callable[[OffPolicyLearner], bool] | None = None,
+        on_checkpoint: Callable[[OffPolicyLearner, Path], Any] | None = None,
     ) -> OffPolicyLearner:
         """Train until ``total_episodes`` env-episodes have finished in all (counting any before a resume).
 
         ``callback(learner, row)`` runs after every logged row (``row``: the scalars by name plus
-        ``"episodes"``); returning ``False`` stops training. With ``resume=True`` and a checkpoint in
-        ``checkpoint_dir``, training continues from the newest intact one (config and env must be
-        equal); damaged newer ones are renamed ``*.damaged`` and reported to ``on_message``
-        (default: ``warnings.warn``).
-        Scheduled checkpoints and a final one go to ``checkpoint_dir`` when given; without
-        ``resume`` it must not hold checkpoints from beyond this learner's episode count (another
-        run's, which pruning would keep in place of this run's).
+        ``"episodes"``); returning ``False`` stops training. ``should_stop(learner)`` is asked
+        before every vector step, so at a safe point (between env steps, after an update round,
+        never inside one); True stops training there. It runs once per step: keep it cheap
+        (``experiments.training`` checks its wall-time budget and a signal flag). With
+        ``resume=True`` and a checkpoint in ``checkpoint_dir``, training continues from the newest
+        intact one (config and env must be equal); damaged newer ones are renamed ``*.damaged`` and
+        reported to ``on_message`` (default: ``warnings.warn``), and ``log_dir/metrics.jsonl`` is
+        rolled back to that checkpoint's episode (to no rows when there is none).
+        Scheduled checkpoints and a final one (also when stopped, unless nothing changed since the
+        last) go to ``checkpoint_dir`` when given, each followed by ``on_checkpoint(learner, path)``;
+        without ``resume`` it must not hold checkpoints from beyond this learner's episode count
+        (another run's, which pruning would keep in place of this run's).
         """
         if not is_int_at_least(total_episodes, 1):
             raise ValueError(f"total_episodes={total_episodes!r} is invalid; allowed: an integer >= 1")
@@ -535,12 +542,23 @@ class OffPolicyLearner:
             self._reset_env()
 
         cfg = self.config
-        logger = TrainLogger(log_dir, total_episodes, self.num_episodes, progress_bar, resume_episodes=resumed_at)
+        rollback = resumed_at if resumed_at is not None else (0 if resume else None)  # metrics.jsonl keeps rows <= this
+        logger = TrainLogger(log_dir, total_episodes, self.num_episodes, progress_bar, rollback, on_message)
         clock = {"time": time.perf_counter(), "env_steps": self.num_env_steps, "gradient_steps": self.num_gradient_steps}
-        last_saved = self.num_episodes if resumed_at is not None else None
+        last_saved = self.num_env_steps if resumed_at is not None else None  # the env step of the newest checkpoint
+
+        def save() -> None:
+            nonlocal last_saved
+            path = self._checkpoint(checkpoint_dir)
+            last_saved = self.num_env_steps
+            if path is not None and on_checkpoint is not None:
+                on_checkpoint(self, path)
+
         self._learn_started = time.perf_counter()
         try:
             while self.num_episodes < total_episodes:
+                if should_stop is not None and should_stop(self):
+                    break
                 finished = self._collect_step(env)
                 logger.progress(finished)
                 if not finished:
@@ -554,12 +572,11 @@ class OffPolicyLearner:
                     stop = callback is not None and callback(self, {"episodes": self.num_episodes, **row}) is False
                 if self.num_episodes // cfg.checkpoint_every_episodes > self._checkpoint_index:
                     self._checkpoint_index = self.num_episodes // cfg.checkpoint_every_episodes
-                    self._checkpoint(checkpoint_dir)
-                    last_saved = self.num_episodes
+                    save()
                 if stop:
                     break
-            if checkpoint_dir is not None and last_saved != self.num_episodes:
-                self._checkpoint(checkpoint_dir)
+            if checkpoint_dir is not None and last_saved != self.num_env_steps:
+                save()
         finally:
             self._elapsed_s, self._learn_started = self.elapsed_s, None
             logger.close()
@@ -686,14 +703,17 @@ class OffPolicyLearner:
         clock.update(time=now, env_steps=self.num_env_steps, gradient_steps=self.num_gradient_steps)
         return row
 
-    def _checkpoint(self, checkpoint_dir: str | os.PathLike | None) -> None:
-        """Write a checkpoint (if a directory is given); for envs without get_state, also a sync point."""
+    def _checkpoint(self, checkpoint_dir: str | os.PathLike | None) -> Path | None:
+        """Write a checkpoint (if a directory is given) and return its path; for envs without
+        get_state, also a sync point."""
+        path = None
         if checkpoint_dir is not None:
-            ckpt.atomic_save(self._state_dict(), ckpt.checkpoint_path(checkpoint_dir, self.num_episodes))
+            path = ckpt.atomic_save(self._state_dict(), ckpt.checkpoint_path(checkpoint_dir, self.num_episodes))
             ckpt.prune(checkpoint_dir, self.config.keep_checkpoints)
         if not self.env_is_stateful:
             self._sync_index += 1
             self._reset_env()
+        return path
 
     # --- acting
 

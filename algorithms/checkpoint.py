@@ -18,7 +18,8 @@ previous complete file or the new complete file, never a torn one. Numpy arrays 
 state, statistics) are stored as tensors tagged with their dtype and restored as numpy arrays.
 
 In a checkpoint directory the learners write ``checkpoint_<episodes>.pt`` (zero-padded, so names
-sort by episode) and keep the newest ``keep`` of them.
+sort by episode) and keep the newest ``keep`` of them. A process killed mid-write leaves its
+temporary ``.<name>.tmp-<pid>``; ``remove_stale_temporaries`` deletes those of dead processes.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ _ZIP = b"PK\x03\x04"  # how a format-1 file (torch.save's zip) begins
 _HEADER = re.compile(rb"ROSTRACK-CHECKPOINT (\d+) sha256=([0-9a-f]{64}) bytes=(\d+)")
 _NDARRAY = "__ndarray__"
 _PATTERN = re.compile(r"^checkpoint_(\d+)\.pt$")
+_TEMPORARY = re.compile(r"^\..+\.tmp-(\d+)$")  # atomic_save's .<name>.tmp-<pid>
 
 
 class CorruptCheckpointError(ValueError):
@@ -171,6 +173,31 @@ def resolve(path: str | os.PathLike) -> Path:
     if latest is None:
         raise FileNotFoundError(f"no checkpoint_*.pt in {path}")
     return latest
+
+
+def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files of ``atomic_save`` in ``directory`` whose writer is no longer a
+    live process (it was killed mid-write); returns them. A live writer's are left alone."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    removed = []
+    for path in sorted(directory.iterdir()):
+        match = _TEMPORARY.match(path.name)
+        if match and path.is_file() and not _is_alive(int(match.group(1))):
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
+def _is_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def prune(directory: str | os.PathLike, keep: int) -> None:

@@ -39,7 +39,10 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -166,9 +169,14 @@ class TrainLogger:
     """Writes rows to TensorBoard and ``metrics.jsonl`` under ``log_dir`` (nothing if None) and drives a
     tqdm bar (ETA, reward, error, SPS) when ``progress_bar``.
 
-    ``resume_episodes``: the run resumes from a checkpoint taken after that many episodes; rows logged
-    later by the interrupted run are dropped from the JSONL copy and purged from TensorBoard, so the
-    curves show one continuous run.
+    ``resume_episodes``: the run resumes from a checkpoint taken after that many episodes (0: a
+    resume that found no checkpoint and starts afresh). Rows of ``metrics.jsonl`` logged later by
+    the interrupted session are dropped, so the file equals an uninterrupted run's row for row
+    (``truncate_jsonl``; a line that is not a row, such as the torn last line of a killed process,
+    is dropped and reported to ``on_message``, default ``warnings.warn``). TensorBoard event files
+    are not rewritten: the new session's file starts with a purge marker at ``resume_episodes + 1``,
+    which TensorBoard honours when it shows the curves; a raw reader of the event files still sees
+    the dropped rows.
     """
 
     def __init__(
@@ -178,6 +186,7 @@ class TrainLogger:
         episodes: int,
         progress_bar: bool = False,
         resume_episodes: int | None = None,
+        on_message: Callable[[str], Any] | None = None,
     ):
         self.writer = None
         self.jsonl = None
@@ -186,7 +195,7 @@ class TrainLogger:
             log_dir.mkdir(parents=True, exist_ok=True)
             path = log_dir / "metrics.jsonl"
             if resume_episodes is not None and path.exists():
-                _truncate_jsonl(path, resume_episodes)
+                truncate_jsonl(path, resume_episodes, on_message)
             self.jsonl = open(path, "a", encoding="utf-8")
             from torch.utils.tensorboard import SummaryWriter
 
@@ -227,19 +236,41 @@ class TrainLogger:
             self.bar.close()
 
 
-def _truncate_jsonl(path: Path, max_episodes: int) -> None:
-    """Keep only the rows logged at or before ``max_episodes`` (atomic rewrite)."""
-    kept = []
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            try:
-                if json.loads(line)["episodes"] <= max_episodes:
-                    kept.append(line)
-            except (ValueError, KeyError):
-                continue
+def truncate_jsonl(path: Path, max_episodes: int, on_message: Callable[[str], Any] | None = None) -> None:
+    """Keep only the rows of JSONL log ``path`` logged at or before ``max_episodes`` (atomic
+    rewrite). A line that is not a JSON object with a numeric ``"episodes"`` (a torn last line,
+    damage, invalid UTF-8) is dropped and named in one message to ``on_message`` (default
+    ``warnings.warn``) rather than stopping the resume."""
+    kept, bad = [], []
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for number, line in enumerate(f, 1):
+            episodes = _row_episodes(line)
+            if episodes is None:
+                bad.append(number)
+            elif episodes <= max_episodes:
+                kept.append(line if line.endswith("\n") else line + "\n")
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "w", encoding="utf-8") as f:
         f.writelines(kept)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+    if bad:
+        lines = ", ".join(map(str, bad[:5])) + (" ..." if len(bad) > 5 else "")
+        message = f"{path}: dropped {len(bad)} line(s) that are not log rows (line {lines}) while rolling back to episode {max_episodes}"
+        if on_message is None:
+            warnings.warn(message, stacklevel=2)
+        else:
+            on_message(message)
+
+
+def _row_episodes(line: str) -> float | None:
+    """The ``"episodes"`` of one JSONL row, or None if the line is not a row."""
+    try:
+        row = json.loads(line)
+    except ValueError:
+        return None
+    episodes = row.get("episodes") if isinstance(row, dict) else None
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, float)) or episodes != episodes:
+        return None
+    return episodes

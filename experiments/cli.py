@@ -90,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    p = sub.add_parser("train", help="train one run; writes runs/<name>/", description="Train one run from a TOML config. Writes runs/<name>/: config.toml (resolved), metrics.jsonl, TensorBoard events, checkpoints/, eval/ (final evaluation), provenance.json.")
+    p = sub.add_parser("train", help="train one run; writes runs/<name>/", description="Train one run from a TOML config. Writes runs/<name>/: config.toml (resolved), metrics.jsonl, TensorBoard events, checkpoints/, eval/ (final evaluation), provenance.json. Ctrl-C or SIGTERM saves a checkpoint and prints the command that resumes; a run folder another process trains in is refused.")
     p.add_argument("config", help="a TOML file, or a shipped config name (see `rostrack configs`)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value (TOML syntax), e.g. run.episodes=50; repeatable")
     p.add_argument("--out-dir", default=None, help="parent folder of the run folder (default: [run] out_dir, 'runs')")
@@ -211,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", required=True, help="output stem")
     q.set_defaults(func=cmd_plot_errors)
 
-    p = sub.add_parser("ship", help="copy a finished run into experiments/checkpoints/<name> (a shipped policy)", description="Copy config.toml, provenance.json, metrics.jsonl, checkpoints/final.pt and eval/ of a finished run into experiments/checkpoints/NAME, with TRAINED.md (command, seed, episodes, wall time).")
+    p = sub.add_parser("ship", help="copy a finished run into experiments/checkpoints/<name> (a shipped policy)", description="Copy config.toml, provenance.json, metrics.jsonl, checkpoints/final.pt and eval/ of a finished run into experiments/checkpoints/NAME, with TRAINED.md (command, seed, episodes, wall time). The run is checked first (provenance says it finished and agrees with config.toml and an intact final.pt); the copy is renamed into place, so a shipped policy is never half-copied.")
     p.add_argument("run", help="a finished run folder")
     p.add_argument("--name", required=True, help="shipped policy name, e.g. saca-test2b-15m")
     p.add_argument("--overwrite", action="store_true")
@@ -239,8 +239,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.sets)
     if args.out_dir:
         cfg = cfg.replace_sections(run={"out_dir": args.out_dir})
-    command = train_command(args.config, args.sets)
-    result = training.train_run(cfg, resume=args.resume, overwrite=args.overwrite, progress=None if args.quiet else _info, command=command)
+    command = train_command(args.config, args.sets, args.out_dir)
+    result = training.train_run(
+        cfg, resume=args.resume, overwrite=args.overwrite, progress=None if args.quiet else _info, command=command, handle_signals=True,
+    )
     print(result["run_dir"])
     return 0
 

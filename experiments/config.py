@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import shlex
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -103,8 +104,9 @@ class RunSection:
     seed: int = _spec("int", 1, low=0, high=2**31 - 1)
     algorithm: str = _spec("choice", "sac", choices=ALGORITHMS)
     episodes: int = _spec("int", 1000, low=1, high=10**9)  # total training episodes (all envs)
-    # Wall-time budget: stop at the first logged row past it (the final checkpoint and evaluation
-    # follow); counts this process plus the wall time of a finished earlier session. 0 = none.
+    # Wall-time budget: training stops at the first env step past it (the final checkpoint and
+    # evaluation follow); it counts the learner's elapsed_s, the seconds spent training in all
+    # sessions of the run (kept in every checkpoint, so a resume goes on counting). 0 = none.
     max_minutes: float = _spec("float", 0.0, low=0.0, high=10**7)
     num_envs: int = _spec("int", 8, low=1, high=65536)  # parallel envs (paper: 8)
     log_every: int = _spec("int", 100, low=1, high=10**9)  # episodes between metric/TensorBoard rows
@@ -178,10 +180,14 @@ class RunConfig:
         return from_dict(raw, source=self.source, name_default=self.run.name)
 
 
-def train_command(config: str | Path, sets: Iterable[str] = ()) -> str:
-    """The ``rostrack train`` command line that trains ``config`` with ``--set`` overrides ``sets``
-    (written into a run's provenance)."""
-    return " ".join(["rostrack", "train", str(config), *(f"--set {s}" for s in sets)])
+def train_command(config: str | Path, sets: Iterable[str] = (), out_dir: str | None = None) -> str:
+    """The ``rostrack train`` command line (shell-quoted) that trains ``config`` with ``--set``
+    overrides ``sets`` into ``--out-dir`` ``out_dir`` (written into a run's provenance; plus
+    ``--resume``, what an interrupted run prints)."""
+    words = ["rostrack", "train", str(config), *(w for s in sets for w in ("--set", s))]
+    if out_dir:
+        words += ["--out-dir", out_dir]
+    return shlex.join(words)
 
 
 def resolve_config_path(path: str | Path) -> Path:

@@ -61,21 +61,42 @@ PAPER = {
 
 # --------------------------------------------------------------------------- shipping
 def ship_run(run_dir: str | Path, name: str, overwrite: bool = False) -> Path:
-    """Copy the parts of a run folder that evaluation needs into ``experiments/checkpoints/<name>/``."""
+    """Copy the parts of a finished run folder that evaluation needs into ``experiments/checkpoints/<name>/``.
+
+    The run is checked first (``training.check_finished_run``: provenance says it finished and
+    agrees with config.toml and final.pt). The copy is made in a hidden ``.<name>.tmp-<pid>``
+    folder (which ``shipped_policies`` ignores) and renamed into place, so a shipped policy is
+    complete or absent, never half-copied."""
+    import os
+
+    from experiments import training
+
     run_dir = Path(run_dir)
-    if not (run_dir / "config.toml").is_file() or not (run_dir / "checkpoints" / "final.pt").is_file():
-        raise UserError(f"{run_dir}: not a finished run folder (needs config.toml and checkpoints/final.pt)")
+    training.check_finished_run(run_dir)
     dest = SHIPPED_DIR / name
-    if dest.exists():
-        if not overwrite:
-            raise UserError(f"shipped policy {dest} already exists; pass --overwrite")
-        shutil.rmtree(dest)
-    for rel in SHIP_FILES:
-        src = run_dir / rel
-        if src.is_file():
-            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dest / rel)
-    (dest / "TRAINED.md").write_text(_trained_md(dest, name), encoding="utf-8")
+    if dest.exists() and not overwrite:
+        raise UserError(f"shipped policy {dest} already exists; pass --overwrite")
+    tmp, old = SHIPPED_DIR / f".{name}.tmp-{os.getpid()}", SHIPPED_DIR / f".{name}.old-{os.getpid()}"
+    try:
+        for rel in SHIP_FILES:
+            src = run_dir / rel
+            if src.is_file():
+                (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(src, tmp / rel)
+        (tmp / "TRAINED.md").write_text(_trained_md(tmp, name), encoding="utf-8")
+        if dest.exists():
+            os.replace(dest, old)
+            try:
+                os.replace(tmp, dest)
+            except OSError:
+                os.replace(old, dest)
+                raise
+        else:
+            os.replace(tmp, dest)
+    finally:
+        for leftover in (tmp, old):
+            if leftover.exists():
+                shutil.rmtree(leftover)
     return dest
 
 

@@ -8,12 +8,15 @@ whole env: ``env_id="tracking"``, ``env_kwargs`` = every ``[env]`` field plus ``
 (``algorithms.envs.make_vector_env``), so every checkpoint records it: ``SAC.load(final.pt)``
 rebuilds that env, and a ``--resume`` whose env differs from the checkpoint's is refused, with or
 without config.toml. The wall-time budget counts the learner's ``elapsed_s`` (kept in every
-checkpoint, so it adds up across resumes).
+checkpoint, so it adds up across resumes) and is checked before every env step. What a run
+guarantees across kills, interrupts and resumes, and which test shows it: docs/guarantees.md.
 
 A run folder (``<out_dir>/<name>/``)::
 
+    .lock               held (fcntl.flock) by the process training in the folder; holds its PID
     config.toml         the resolved run config (every default written out)
-    provenance.json     command, seed, episodes, wall time (the learner's elapsed_s), versions, git commit, host
+    provenance.json     command, seed, episodes, stopped_by, checkpoint, wall time (the learner's
+                        elapsed_s), versions, git commit, host; rewritten atomically at every checkpoint
     metrics.jsonl       one row per log interval (the learner's scalars; x = finished episodes)
     events.out.tfevents.*  TensorBoard (same scalars)
     checkpoints/        checkpoint_<episodes>.pt (full, for --resume) and final.pt (weights and
@@ -28,6 +31,7 @@ import json
 import math
 import os
 import platform
+import signal
 import subprocess
 import sys
 import time
@@ -36,7 +40,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from experiments.config import ALGORITHMS, ConfigError, RunConfig, load_config
+from experiments.config import ALGORITHMS, ConfigError, RunConfig, load_config, train_command
 from experiments.errors import UserError
 
 # learner config field <- [run] field
@@ -170,48 +174,93 @@ def train_run(
     progress: Callable[[str], None] | None = print,
     command: str = "",
     final_eval: bool = True,
+    handle_signals: bool = False,
 ) -> dict[str, Any]:
-    """Train one run into ``<out_dir>/<name>/`` and evaluate it; returns paths and the summary."""
-    from experiments.paths import prepare_output_dir
+    """Train one run into ``<out_dir>/<name>/`` and evaluate it; returns paths and the summary.
+
+    The run folder is locked while this runs (``experiments.paths.claim_run_dir``). With
+    ``handle_signals`` (``rostrack train``), SIGINT and SIGTERM during training stop the learner at
+    its next safe point, which writes a checkpoint, and raise a ``UserError`` (exit code 130 or
+    143) that names the command resuming the run (``command`` plus ``--resume``)."""
+    from experiments.paths import claim_run_dir, prepare_run_dir
 
     run_dir = run_dir_of(cfg)
-    if resume and (run_dir / "config.toml").is_file():
-        saved = load_config(run_dir / "config.toml")
-        if saved.to_dict() != cfg.to_dict():
-            diff = _diff(saved.to_dict(), cfg.to_dict())
-            raise UserError(f"{run_dir}: --resume with a different config ({diff}); use the same config and --set values")
-    learner = build_learner(cfg)  # validate before touching the disk
-    ckpt_dir = run_dir / "checkpoints"
-    if resume:  # the checkpoint is the authority on the env, with or without config.toml
-        try:
-            learner.check_resume(ckpt_dir)
-        except ValueError as exc:
-            raise UserError(f"{run_dir}: {exc}") from None
-    run_dir = prepare_output_dir(run_dir, overwrite=overwrite, resume=resume, what="run folder", can_resume=True)
-    (run_dir / "config.toml").write_text(
-        cfg.to_toml(header=f"resolved by rostrack from {cfg.source}\ncommand: {command or '(library call)'}"), encoding="utf-8"
-    )
+    lock = claim_run_dir(run_dir, overwrite, resume) if run_dir.is_dir() else None  # in use: refuse before the slow part
+    try:
+        learner = build_learner(cfg)  # validate before creating or clearing anything
+        from algorithms import checkpoint as ckpt  # imports torch, as build_learner did: after a refusal could be made
+
+        lock = lock or claim_run_dir(run_dir, overwrite, resume)
+        prepare_run_dir(run_dir, overwrite, resume)
+        if resume and (run_dir / "config.toml").is_file():
+            saved = load_config(run_dir / "config.toml")
+            if saved.to_dict() != cfg.to_dict():
+                diff = _diff(saved.to_dict(), cfg.to_dict())
+                raise UserError(f"{run_dir}: --resume with a different config ({diff}); use the same config and --set values")
+        ckpt_dir = run_dir / "checkpoints"
+        resume_from = None
+        if resume:  # the checkpoint is the authority on the env, with or without config.toml
+            try:
+                resume_from = learner.check_resume(ckpt_dir)
+            except ValueError as exc:
+                raise UserError(f"{run_dir}: {exc}") from None
+        stale = ckpt.remove_stale_temporaries(run_dir) + ckpt.remove_stale_temporaries(ckpt_dir)
+        if stale and progress:
+            progress(f"removed {len(stale)} temporary file(s) that killed processes left in {run_dir}")
+        (run_dir / "config.toml").write_text(
+            cfg.to_toml(header=f"resolved by rostrack from {cfg.source}\ncommand: {command or '(library call)'}"), encoding="utf-8"
+        )
+        rollback = (0 if resume_from is None else ckpt.checkpoint_episodes(resume_from)) if resume else None
+        return _train(cfg, learner, run_dir, resume, rollback, progress, command, final_eval, handle_signals)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _train(
+    cfg: RunConfig, learner: Any, run_dir: Path, resume: bool, rollback: int | None,
+    progress: Callable[[str], None] | None, command: str, final_eval: bool, handle_signals: bool,
+) -> dict[str, Any]:
+    """``train_run`` in its locked, prepared run folder; ``rollback``: the episode of the checkpoint
+    it resumes from (0 for a resume without one), None for a new run."""
     import torch
 
+    from algorithms import checkpoint as ckpt
+
     eval_dir = run_dir / "eval"
-    periodic = _periodic_eval(cfg, eval_dir) if cfg.run.eval_every else None
+    periodic = _periodic_eval(cfg, eval_dir, rollback, progress or _stderr) if cfg.run.eval_every else None
+    ckpt_dir = run_dir / "checkpoints"
     if progress:
         budget = f", at most {cfg.run.max_minutes:g} min" if cfg.run.max_minutes else ""
         progress(f"training {cfg.run.name}: {cfg.run.algorithm}, {cfg.run.episodes} episodes{budget}, {cfg.run.num_envs} envs, seed {cfg.run.seed} -> {run_dir}")
-    start = time.perf_counter()
-    started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-    commit_at_start = _git_commit()  # the code this process loaded, not what HEAD is when it ends
+    session = {
+        "command": command,
+        "start": time.perf_counter(),
+        "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "git_commit": _git_commit(),  # the code this process loaded, not what HEAD is when it ends
+        "resumed": bool(resume),
+        "versions": _versions(torch),
+        "torch_threads": torch.get_num_threads(),
+    }
     budget_s = cfg.run.max_minutes * 60.0 if cfg.run.max_minutes else math.inf
+    interrupts = _Interrupts(handle_signals)
+
+    def write_provenance(learner: Any, checkpoint: Path, stopped_by: str | None = None) -> None:
+        _write_provenance(run_dir, _provenance(cfg, learner, session, checkpoint.relative_to(run_dir), stopped_by))
+
     try:
-        learner.learn(
-            cfg.run.episodes,
-            callback=_within_budget(periodic, budget_s),
-            log_dir=run_dir,
-            checkpoint_dir=ckpt_dir,
-            resume=resume,
-            progress_bar=progress is not None and sys.stderr.isatty(),
-            on_message=progress or _stderr,
-        )
+        with interrupts:
+            learner.learn(
+                cfg.run.episodes,
+                callback=periodic,
+                log_dir=run_dir,
+                checkpoint_dir=ckpt_dir,
+                resume=resume,
+                progress_bar=progress is not None and sys.stderr.isatty(),
+                on_message=progress or _stderr,
+                should_stop=lambda learner: interrupts.received is not None or learner.elapsed_s >= budget_s,
+                on_checkpoint=write_provenance,
+            )
     except Exception as exc:
         non_finite = getattr(_algorithms(), "NonFiniteLossError", None)
         if non_finite is not None and isinstance(exc, non_finite):
@@ -219,37 +268,129 @@ def train_run(
             error.exit_code = 1
             raise error from None
         raise
-    wall = time.perf_counter() - start
+    if interrupts.received is not None:
+        signame = interrupts.received.name
+        latest = ckpt.latest_checkpoint(ckpt_dir)
+        write_provenance(learner, latest, signame)
+        resume_command = f"{command or train_command(cfg.source or '<config>')} --resume"
+        error = UserError(
+            f"training {cfg.run.name} stopped by {signame} at episode {learner.num_episodes}; "
+            f"checkpoint {latest}; resume with: {resume_command}"
+        )
+        error.exit_code = 128 + int(interrupts.received)
+        raise error
     learner.save(ckpt_dir / FINAL, include_replay_buffer=False)
-    provenance = {
-        "command": command,
-        "config_source": cfg.source,
-        "run": cfg.run.name,
-        "algorithm": cfg.run.algorithm,
-        "seed": cfg.run.seed,
-        "episodes": int(getattr(learner, "num_episodes", cfg.run.episodes)),
-        "stopped_by": "wall-time budget" if learner.num_episodes < cfg.run.episodes else "episodes",
-        "env_steps": int(getattr(learner, "num_env_steps", 0)),
-        "gradient_steps": int(getattr(learner, "num_gradient_steps", 0)),
-        "wall_s": round(learner.elapsed_s, 1),
-        "wall_s_this_session": round(wall, 1),
-        "started_at": started_at,
-        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "resumed": bool(resume),
-        "versions": _versions(torch),
-        "git_commit": commit_at_start,
-        "host": f"{platform.node()} ({os.cpu_count()} CPUs, {platform.machine()})",
-        "torch_threads": torch.get_num_threads(),
-    }
-    from experiments.reporting import write_json
-
-    write_json(run_dir / "provenance.json", provenance)
+    stopped_by = "wall-time budget" if learner.num_episodes < cfg.run.episodes else "episodes"
+    provenance = _provenance(cfg, learner, session, Path("checkpoints") / FINAL, stopped_by)
+    _write_provenance(run_dir, provenance)
     result: dict[str, Any] = {"run_dir": str(run_dir), "checkpoint": str(ckpt_dir / FINAL), "provenance": provenance}
     if final_eval:
         result["final_eval"] = final_evaluation(cfg, learner, eval_dir, progress)
     if progress:
-        progress(f"done in {wall:.0f} s: {run_dir}")
+        progress(f"done in {time.perf_counter() - session['start']:.0f} s: {run_dir}")
     return result
+
+
+FINISHED = ("episodes", "wall-time budget")  # provenance "stopped_by" of a run whose final.pt is its result
+
+
+def _provenance(cfg: RunConfig, learner: Any, session: dict, checkpoint: Path, stopped_by: str | None) -> dict[str, Any]:
+    """provenance.json of a run at its checkpoint ``checkpoint`` (relative to the run folder):
+    ``stopped_by`` is None while it trains (or after a kill), a signal name after an interrupt,
+    else one of ``FINISHED``."""
+    return {
+        "command": session["command"],
+        "config_source": cfg.source,
+        "run": cfg.run.name,
+        "algorithm": cfg.run.algorithm,
+        "seed": cfg.run.seed,
+        "episodes": int(learner.num_episodes),
+        "stopped_by": stopped_by,
+        "checkpoint": str(checkpoint),
+        "env_steps": int(learner.num_env_steps),
+        "gradient_steps": int(learner.num_gradient_steps),
+        "wall_s": round(learner.elapsed_s, 1),
+        "wall_s_this_session": round(time.perf_counter() - session["start"], 1),
+        "started_at": session["started_at"],
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z") if stopped_by in FINISHED else None,
+        "resumed": session["resumed"],
+        "versions": session["versions"],
+        "git_commit": session["git_commit"],
+        "host": f"{platform.node()} ({os.cpu_count()} CPUs, {platform.machine()})",
+        "torch_threads": session["torch_threads"],
+    }
+
+
+def check_finished_run(run_dir: Path) -> dict[str, Any]:
+    """The provenance of ``run_dir`` if it is a finished run whose files agree (what ``rostrack
+    ship`` needs), else a one-line UserError naming the file: config.toml loads, provenance.json
+    says the run finished and names its algorithm, seed and run, and checkpoints/final.pt is intact
+    and holds that many episodes."""
+    config_file, final, path = run_dir / "config.toml", run_dir / "checkpoints" / FINAL, run_dir / "provenance.json"
+    if not config_file.is_file() or not final.is_file():
+        raise UserError(f"{run_dir}: not a finished run folder (needs config.toml and checkpoints/{FINAL})")
+    cfg = load_config(config_file)
+    try:
+        provenance = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{path} is missing; only a run trained by `rostrack train` can be shipped") from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise UserError(f"{path} is not readable JSON ({type(exc).__name__}: {exc})") from None
+    if not isinstance(provenance, dict):
+        raise UserError(f"{path} is not a JSON object")
+    missing = [key for key in ("command", "run", "algorithm", "seed", "episodes", "wall_s") if key not in provenance]
+    if missing:
+        raise UserError(f"{path} lacks {', '.join(missing)}")
+    stopped_by = provenance.get("stopped_by", "episodes")  # provenance files from before stopped_by were written only at the end
+    if stopped_by not in FINISHED:
+        raise UserError(f"{path}: the run has not finished (stopped_by={stopped_by!r}); resume it with `{provenance['command']} --resume`")
+    for key, value in (("run", cfg.run.name), ("algorithm", cfg.run.algorithm), ("seed", cfg.run.seed)):
+        if provenance[key] != value:
+            raise UserError(f"{path} says {key}={provenance[key]!r}, but {config_file} has {value!r}")
+    try:
+        state = _algorithms().read_checkpoint(final)
+    except ValueError as exc:  # CorruptCheckpointError, an unknown format
+        raise UserError(str(exc)) from None
+    if state["algorithm"] != cfg.run.algorithm:
+        raise UserError(f"{final} holds a {state['algorithm']!r} learner, but {config_file} trains {cfg.run.algorithm!r}")
+    if state["counters"]["num_episodes"] != provenance["episodes"]:
+        raise UserError(f"{final} holds {state['counters']['num_episodes']} episodes, but {path} says {provenance['episodes']}")
+    return provenance
+
+
+def _write_provenance(run_dir: Path, provenance: dict[str, Any]) -> None:
+    from experiments.reporting import write_json
+
+    write_json(run_dir / "provenance.json", provenance)
+
+
+class _Interrupts:
+    """While active (and ``enabled``), the first SIGINT or SIGTERM is recorded in ``received``
+    (the learner's ``should_stop`` sees it at the next safe point) and the previous handlers come
+    back, so a second one acts at once (Ctrl-C: KeyboardInterrupt; SIGTERM: the default exit)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.received: signal.Signals | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _Interrupts:
+        if self.enabled:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.received = signal.Signals(signum)
+        self._restore()
+
+    def _restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def __exit__(self, *exc: Any) -> None:
+        self._restore()
 
 
 def final_evaluation(cfg: RunConfig, learner: Any, eval_dir: Path, progress: Callable | None = None) -> dict[str, Any]:
@@ -277,26 +418,24 @@ def final_evaluation(cfg: RunConfig, learner: Any, eval_dir: Path, progress: Cal
     return entry
 
 
-def _within_budget(callback: Callable | None, budget_s: float) -> Callable | None:
-    """``callback`` that also stops training (returns False) once the learner's ``elapsed_s`` (all
-    sessions of the run) reaches ``budget_s``."""
-    if budget_s == math.inf:
-        return callback
+def _periodic_eval(cfg: RunConfig, eval_dir: Path, rollback: int | None, on_message: Callable[[str], Any]) -> Callable:
+    """The callback that evaluates at the first logged row past each multiple of ``[run]
+    eval_every`` into ``eval/periodic.jsonl``. On a resume from episode ``rollback`` the file keeps
+    its rows up to that episode and the next evaluation is the one the uninterrupted run made next."""
+    from algorithms.logger import truncate_jsonl
 
-    def stop_at_budget(learner: Any, row: dict) -> bool | None:
-        result = callback(learner, row) if callback is not None else None
-        return False if learner.elapsed_s >= budget_s else result
-
-    return stop_at_budget
-
-
-def _periodic_eval(cfg: RunConfig, eval_dir: Path) -> Callable:
     from experiments import metrics
     from experiments.evaluation import evaluate_policy
     from experiments.policies import LearnedPolicy
 
-    state = {"next": cfg.run.eval_every}
     eval_dir.mkdir(parents=True, exist_ok=True)
+    path = eval_dir / "periodic.jsonl"
+    last = 0
+    if rollback is not None and path.exists():
+        truncate_jsonl(path, rollback, on_message)
+        rows = path.read_text(encoding="utf-8").splitlines()
+        last = int(json.loads(rows[-1])["episodes"]) if rows else 0
+    state = {"next": (last // cfg.run.eval_every + 1) * cfg.run.eval_every}
 
     def callback(learner: Any, row: dict) -> None:
         episodes = int(row["episodes"])
@@ -309,7 +448,7 @@ def _periodic_eval(cfg: RunConfig, eval_dir: Path) -> Callable:
             if b <= res.steps:
                 out[f"iqm_m {label}"] = metrics.iqm(metrics.window(res.errors, a, b))
         out["terminated"] = int(res.terminated.sum())
-        with open(eval_dir / "periodic.jsonl", "a", encoding="utf-8") as f:
+        with open(path, "a", encoding="utf-8") as f:
             f.write(json.dumps(out) + "\n")
         return None
 

@@ -1,4 +1,4 @@
-"""TensorBoard scalars, the JSONL copy, the callback and the progress bar (algorithms.logger)."""
+"""TensorBoard scalars, the JSONL copy (and its rollback on a resume), the callback and the progress bar (algorithms.logger)."""
 
 import json
 
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from algorithms import DDPG, SAC, DDPGConfig, GymVectorEnv, SACConfig, TargetMatchVectorEnv
-from algorithms.logger import SCALARS, RollingWindow
+from algorithms import checkpoint as ckpt
+from algorithms.logger import SCALARS, RollingWindow, truncate_jsonl
 
 SMALL = {"env_id": "target-match", "buffer_size": 4096, "batch_size": 32, "random_episodes": 16, "update_every_episodes": 8, "log_every_episodes": 40}
 
@@ -63,3 +64,49 @@ def test_rolling_window_keeps_the_last_values():
     assert np.isnan(window.mean())
     window.extend(np.array([1.0, 2.0, 3.0, 4.0]))
     assert len(window) == 3 and window.mean() == 3.0 and window.std() == pytest.approx(np.std([2, 3, 4]))
+
+
+# --------------------------------------------------------------------------- metrics.jsonl after a resume
+WALL_TIME = ("time/sps", "time/gradient_steps_per_s")
+
+
+def _rows(path):
+    return [{k: v for k, v in json.loads(line).items() if k not in WALL_TIME} for line in path.read_text().splitlines()]
+
+
+def _learner():
+    return SAC(SACConfig(**{**SMALL, "checkpoint_every_episodes": 80}), TargetMatchVectorEnv(8, 1))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    log_dir = tmp_path_factory.mktemp("reference")
+    _learner().learn(240, log_dir=log_dir)
+    return _rows(log_dir / "metrics.jsonl")
+
+
+@pytest.mark.parametrize("kept", [1, 0], ids=["from a checkpoint", "without a checkpoint"])
+def test_a_resume_rolls_metrics_back_to_the_checkpoint_and_equals_an_uninterrupted_run(tmp_path, reference, kept):
+    """A killed session is simulated by removing its newest checkpoints (all of them for a kill
+    before the first) and adding the torn row a kill mid-write leaves: the rows it logged after
+    the checkpoint the resume starts from are dropped, and the resumed run logs them again."""
+    _learner().learn(240, log_dir=tmp_path, checkpoint_dir=tmp_path / "ckpt")
+    for path in ckpt.list_checkpoints(tmp_path / "ckpt")[kept:]:
+        path.unlink()
+    with open(tmp_path / "metrics.jsonl", "a") as f:
+        f.write('{"episodes": 25')
+    messages = []
+    _learner().learn(240, log_dir=tmp_path, checkpoint_dir=tmp_path / "ckpt", resume=True, on_message=messages.append)
+    assert _rows(tmp_path / "metrics.jsonl") == reference
+    assert len(messages) == 1 and "metrics.jsonl: dropped 1 line(s) that are not log rows (line " in messages[0], messages
+
+
+def test_truncation_drops_lines_that_are_not_rows_and_names_them(tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    good = ['{"episodes": 10, "x": 1}', '{"episodes": 20.0}', '{"episodes": 30}']
+    bad = ["[1, 2]", '{"episodes": "ten"}', '{"episodes": true}', "{}", "not json", '"a string"', '{"episodes": NaN}']
+    path.write_bytes(("\n".join([good[0], *bad, good[1], good[2]]) + "\n").encode() + b'{"episodes": 5, "bad": "\xff\xfe"}\n\xff\n')
+    with pytest.warns(UserWarning, match=r"metrics.jsonl: dropped 8 line\(s\) that are not log rows \(line 2, 3, 4, 5, 6 \.\.\.\) while rolling back to episode 20"):
+        truncate_jsonl(path, 20)
+    lines = path.read_text().splitlines()
+    assert lines[:2] == good[:2] and json.loads(lines[2])["episodes"] == 5 and len(lines) == 3

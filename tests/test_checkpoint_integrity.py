@@ -317,8 +317,8 @@ def test_the_budget_on_resume_subtracts_the_checkpoints_elapsed_time(tmp_path, r
     cfg = load_config("quick", [*TINY_RUN, "run.episodes=400", "run.max_minutes=60"])
     provenance = training.train_run(cfg, resume=True, progress=None, final_eval=False)["provenance"]
     assert provenance["stopped_by"] == "wall-time budget" and provenance["episodes"] < 400
-    assert provenance["episodes"] <= 16 + 8 + 4  # the first logged row after the resume
-    assert 3600.0 < provenance["wall_s"] < 3660.0
+    assert provenance["episodes"] == 16  # the budget is checked before every env step: spent, so none
+    assert 3600.0 <= provenance["wall_s"] < 3660.0
 
 
 def test_resume_without_config_toml_is_refused_when_the_env_differs(tmp_path, residual_run, capsys, monkeypatch):

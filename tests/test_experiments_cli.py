@@ -169,7 +169,7 @@ def test_train_resume_of_a_finished_run(trained):
 
 
 def test_train_stops_at_its_wall_time_budget(tmp_path):
-    # 1 ms of budget: training stops at the first logged row, then writes the final checkpoint.
+    # 1 ms of budget: training stops within its first env steps, then writes the final checkpoint.
     proc = rostrack("train", "quick", *TINY_TRAIN, "--set", "run.episodes=100000", "--set", "run.max_minutes=0.00002", "--quiet", cwd=tmp_path)
     assert_ok(proc)
     prov = json.loads((tmp_path / "runs" / "quick" / "provenance.json").read_text())
