@@ -19,6 +19,9 @@ if ENV_ID not in aec_registry:
     register("aec", ENV_ID, entry_point="rostrack_mpe.tracking_v0:env", max_cycles=200)
 
 if GYM_ENV_ID not in gymnasium.registry:
+    # No max_episode_steps here, on purpose: gymnasium.make would add a TimeLimit of that fixed
+    # length, a second truncation that disagrees with the env's own once max_cycles is overridden.
+    # The made env's spec.max_episode_steps is its max_cycles instead (TrackingGymEnv.spec).
     gymnasium.register(GYM_ENV_ID, entry_point="rostrack_mpe.gym_env:TrackingGymEnv", max_episode_steps=None)
 
 __all__ = ["ENV_ID", "GYM_ENV_ID", "TrackingConfig"]

@@ -22,6 +22,10 @@ A frame is a pure function of the recorded trail and the world's current state: 
 no clock, so the same seed and actions give the same frames. ``rgb_array`` is headless: it draws on
 a plain ``pygame.Surface`` and initialises only ``pygame.font`` (neither display nor audio; when
 fonts are unavailable a built-in bitmap font draws the labels). ``human`` opens one pygame window.
+
+A renderer pickles (and deep-copies) as its arguments and its recorded trail, never its pygame
+objects: the copy rebuilds its font and surfaces, and opens its own window at its first human
+``render()``.
 """
 
 from __future__ import annotations
@@ -173,6 +177,31 @@ class TrackingRenderer:
         self._background = self._draw_background()
         self._window: pygame.Surface | None = None
         self._clock: pygame.time.Clock | None = None
+
+    # --- pickling: arguments and trail; the pygame objects (font, surfaces, window) are rebuilt
+    def __getstate__(self) -> dict[str, Any]:
+        return {
+            "config": self.config,
+            "render_mode": self.render_mode,
+            "view_half_width_km": self.view_half_width_km,
+            "view_centre_km": self.view_centre_km,
+            "trail_length": self._trail.maxlen,
+            "human_fps": self.human_fps,
+            "show_ranges": self.show_ranges,
+            "trail": list(self._trail),
+            "target_trail": list(self._target_trail),
+            "last": self._last,
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(
+            state["config"], state["render_mode"], view_half_width_km=state["view_half_width_km"],
+            view_centre_km=state["view_centre_km"], trail_length=state["trail_length"],
+            human_fps=state["human_fps"], show_ranges=state["show_ranges"],
+        )  # fmt: skip
+        self._trail.extend(state["trail"])
+        self._target_trail.extend(state["target_trail"])
+        self._last = state["last"]
 
     # --- the env's interface
     def reset(self) -> None:

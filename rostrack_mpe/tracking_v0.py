@@ -2,21 +2,20 @@
 
     from rostrack_mpe import tracking_v0
     env = tracking_v0.parallel_env(num_trackers=1, num_targets=1)   # PettingZoo ParallelEnv
-    aec = tracking_v0.env()                                         # AEC, clip + order wrappers
+    aec = tracking_v0.env()                                         # AEC, action checks + call order
     venv = tracking_v0.vector_env(num_envs=4096)                     # batched, auto-reset
 
-Every keyword is a ``TrackingConfig`` field (or pass ``config=TrackingConfig(...)``).
+Every keyword is a ``TrackingConfig`` field (or pass ``config=TrackingConfig(...)``). Every face
+clips out-of-range actions silently and refuses NaN, inf and non-numbers with one ``ValueError``;
+pickling or deep-copying a face rebuilds it from its arguments (``rostrack_mpe.env``).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from pettingzoo.utils import wrappers
-from pettingzoo.utils.conversions import parallel_to_aec
-
 from rostrack_mpe.config import TrackingConfig
-from rostrack_mpe.env import TrackingParallelEnv
+from rostrack_mpe.env import TrackingAECEnv, TrackingParallelEnv, TrackingRawAECEnv
 from rostrack_mpe.vector import TrackingVectorEnv
 
 VERSION = 0
@@ -27,16 +26,19 @@ def parallel_env(config: TrackingConfig | None = None, render_mode: str | None =
     return TrackingParallelEnv(config, render_mode=render_mode, **overrides)
 
 
-def raw_env(config: TrackingConfig | None = None, render_mode: str | None = None, **overrides: Any):
-    """The AEC face, converted from the parallel env with ``parallel_to_aec``."""
-    return parallel_to_aec(parallel_env(config, render_mode=render_mode, **overrides))
+def raw_env(config: TrackingConfig | None = None, render_mode: str | None = None, **overrides: Any) -> TrackingRawAECEnv:
+    """The AEC face, converted from the parallel env with ``parallel_to_aec``; each action is
+    checked when its agent steps."""
+    return TrackingRawAECEnv(config, render_mode=render_mode, **overrides)
 
 
-def env(config: TrackingConfig | None = None, render_mode: str | None = None, **overrides: Any):
-    """The AEC face with PettingZoo's usual wrappers: actions clipped to the Box, call order enforced."""
-    aec = raw_env(config, render_mode=render_mode, **overrides)
-    aec = wrappers.ClipOutOfBoundsWrapper(aec)
-    return wrappers.OrderEnforcingWrapper(aec)
+def env(config: TrackingConfig | None = None, render_mode: str | None = None, **overrides: Any) -> TrackingAECEnv:
+    """The AEC face under PettingZoo's ``OrderEnforcingWrapper`` (call order enforced).
+
+    Actions behave as on every other face: out-of-range values are clipped by the physics without
+    a log line (this replaces PettingZoo's ``ClipOutOfBoundsWrapper``, which warned on every
+    step), NaN, inf and non-numbers are a ``ValueError``, a Python float is accepted."""
+    return TrackingAECEnv(config, render_mode=render_mode, **overrides)
 
 
 def vector_env(num_envs: int, config: TrackingConfig | None = None, **overrides: Any) -> TrackingVectorEnv:

@@ -9,6 +9,7 @@ reset inside ``step``: the returned observation is the first of its new episode,
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -22,17 +23,105 @@ from rostrack_mpe.scenario import TrackingScenario
 
 
 def action_space() -> spaces.Box:
-    """Yaw command a in [-1, 1]; dpsi = max_yaw_step_rad * a (paper eq. 2)."""
+    """Yaw command a in [-1, 1]; dpsi = max_yaw_step_rad * a (paper eq. 2). A new object per call:
+    every agent gets its own, so seeding one agent's space leaves the others' alone."""
     return spaces.Box(-1.0, 1.0, (1,), np.float32)
 
 
+# Relative slack on the computed bounds: positions are sums of up to max_cycles float64 steps, and
+# a depth drawn from U(depth_m, max_depth_m) may round one ulp past either end.
+_BOUND_SLACK = 1e-6
+
+
+def observation_bounds(config: TrackingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-entry (low, high) of one tracker's observation, float32 [obs_dim] each (the layouts of
+    ``_kernels.observe``); they hold at every step of an episode (``step_count <= max_cycles``).
+
+    Finite where the world bounds the entry:
+
+    - own position (and, in the reference layout, the last in-range position): a tracker starts
+      within ``init_area_km + 2 init_max_distance_km`` of the origin per axis and moves at most
+      ``v dt`` plus the current's drift per step, for at most ``max_cycles`` steps;
+    - velocity: ``[-v, v]`` (m/s in the paper layout, km/s in the reference layout);
+    - other trackers' relative positions: twice the position bound;
+    - ranges: at least -1 (``MISSING_RANGE``); at most ``max_range_km`` when set, else, for
+      uniform range noise, the largest slant range the geometry allows;
+    - depths (reference layout): ``[depth_m, max_depth_m]`` in km;
+    - a filter's spread: at least 0.
+
+    Infinite where nothing bounds the entry: the offset to the target estimate (the LS fix of a
+    near-degenerate geometry, or a filter's estimate, can lie anywhere), a filter's velocity
+    estimate, and ranges under Gaussian noise without ``max_range_km`` (the noise has no bound).
+    """
+    cfg = config
+    n, m = cfg.num_trackers, cfg.num_targets
+    inf = np.inf
+    steps = cfg.max_cycles
+    current_km = cfg.max_current_mps * cfg.dt_s / 1000.0
+    position = cfg.init_area_km + 2.0 * cfg.init_max_distance_km + steps * (cfg.step_length_km + current_km)
+    position = position * (1.0 + _BOUND_SLACK) + _BOUND_SLACK
+    low, high = [], []
+
+    def add(count: int, lo: float, hi: float) -> None:
+        low.extend([lo] * count)
+        high.extend([hi] * count)
+
+    reference = cfg.observation_layout == "reference"
+    speed = cfg.speed_mps / 1000.0 if reference else cfg.speed_mps
+    if reference:
+        add(2, -speed, speed)
+        add(2, -position, position)
+    else:
+        add(2, -position, position)
+        add(2, -speed, speed)
+    add(2 * m, -inf, inf)  # offset to the estimate
+    add(2 * (n - 1), -2.0 * position, 2.0 * position)
+    add(m, -1.0, _max_range_km(cfg, position))
+    if reference:
+        max_depth_m = cfg.depth_m if cfg.max_depth_m is None else cfg.max_depth_m
+        add(m, cfg.depth_m / 1000.0 * (1.0 - _BOUND_SLACK), max_depth_m / 1000.0 * (1.0 + _BOUND_SLACK))
+        add(2, -position, position)
+    if cfg.estimator_has_velocity:
+        for _ in range(m):
+            add(2, -inf, inf)  # estimated target velocity
+            add(1, 0.0, inf)  # spread sqrt(trace P)
+    bounds = np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
+    assert bounds[0].shape == (cfg.obs_dim,), (bounds[0].shape, cfg.obs_dim)
+    return bounds
+
+
+def _max_range_km(cfg: TrackingConfig, tracker_bound_km: float) -> float:
+    """The largest planar range ``_kernels.measure`` can report (inf under Gaussian noise)."""
+    if cfg.max_range_km is not None:
+        return cfg.max_range_km
+    if cfg.range_noise != "uniform":
+        return np.inf
+    from rostrack_mpe.core import LEVY_MAX_STEP
+
+    target_speed_mps = cfg.target_speed_range_mps[1]
+    if cfg.target_preset is None and cfg.target_motion == "static":
+        target_speed_mps = 0.0
+    elif cfg.target_motion == "levy":
+        target_speed_mps *= LEVY_MAX_STEP
+    target_bound = cfg.init_area_km + cfg.init_max_distance_km + cfg.max_cycles * target_speed_mps * cfg.dt_s / 1000.0
+    distance = np.sqrt(2.0) * (tracker_bound_km + target_bound)
+    depth = (cfg.depth_m if cfg.max_depth_m is None else cfg.max_depth_m) / 1000.0
+    slant = np.hypot(distance, depth) * (1.0 + abs(cfg.range_bias)) + cfg.range_noise_m / 1000.0
+    return float(max(slant, depth) * (1.0 + _BOUND_SLACK) + _BOUND_SLACK)
+
+
 def observation_space(config: TrackingConfig) -> spaces.Box:
-    return spaces.Box(-np.inf, np.inf, (config.obs_dim,), np.float32)
+    """One tracker's observation; bounds from ``observation_bounds`` (infinite where nothing
+    bounds an entry: see there). A new object per call, one per agent."""
+    low, high = observation_bounds(config)
+    return spaces.Box(low, high, (config.obs_dim,), np.float32)
 
 
 def state_space(config: TrackingConfig) -> spaces.Box:
-    """The centralised state: the N observations concatenated (as MPE's ``state()``)."""
-    return spaces.Box(-np.inf, np.inf, (config.num_trackers * config.obs_dim,), np.float32)
+    """The centralised state: the N observations concatenated (as MPE's ``state()``), with their bounds."""
+    low, high = observation_bounds(config)
+    n = config.num_trackers
+    return spaces.Box(np.tile(low, n), np.tile(high, n), (n * config.obs_dim,), np.float32)
 
 
 def resolve_config(config: TrackingConfig | None, overrides: dict[str, Any]) -> TrackingConfig:
@@ -90,7 +179,35 @@ class TrackingVectorEnv:
         self.state_space = state_space(self.config)
         self._action_shape = (num_envs, self.num_agents, 1)
         self._seeded = False
+        self._chosen = [False] * num_envs  # per row: was its generator seeded or given by the caller?
         self._obs: np.ndarray | None = None
+
+    # --- pickling: rebuilt from the constructor's arguments, as gymnasium.utils.EzPickle does
+    def __getstate__(self) -> dict[str, Any]:
+        """A pickle (or deep copy) holds the constructor's arguments, plus the current generator of
+        each row that was seeded (``seed``/``reset`` with a seed, or ``use_generators``).
+
+        The copy is a new env: it must be reset before stepping (the episode in progress is not
+        copied; ``get_state``/``set_state`` copy a simulation). Rows that were never seeded draw
+        fresh entropy in the copy, so copies of an unseeded env play different episodes; a seeded
+        row's copy continues the original's stream (its next reset draws what the original's
+        next reset would).
+        """
+        return {
+            "num_envs": self.num_envs,
+            "config": self.config,
+            "autoreset": self.autoreset,
+            # Clones of the seeded rows' generators (so a copy.copy does not share them either).
+            "generators": [copy.deepcopy(rng) if chosen else None for rng, chosen in zip(self.world.rngs, self._chosen)],
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        fresh = TrackingVectorEnv(state["num_envs"], state["config"], autoreset=state["autoreset"])
+        self.__dict__.update(fresh.__dict__)
+        generators = state["generators"]
+        if any(g is not None for g in generators):
+            rngs = [seeding.np_random(None)[0] if g is None else g for g in generators]
+            self._install_generators(rngs, [g is not None for g in generators])
 
     # --- episodes
     def reset(self, seed: int | Sequence[int] | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -120,13 +237,17 @@ class TrackingVectorEnv:
                     f"or a sequence of {b} of those (one per env)"
                 )
             seeds = [None if s is None else int(s) for s in entries]
-        self.use_generators([seeding.np_random(s)[0] for s in seeds])
+        self._install_generators([seeding.np_random(s)[0] for s in seeds], [s is not None for s in seeds])
 
     def use_generators(self, rngs: list[np.random.Generator]) -> None:
         """Draw row i's randomness from ``rngs[i]`` from now on (the PettingZoo face's np_random)."""
         if len(rngs) != self.num_envs:
             raise ValueError(f"got {len(rngs)} generators; allowed: one per env ({self.num_envs})")
+        self._install_generators(rngs, [True] * self.num_envs)
+
+    def _install_generators(self, rngs: list[np.random.Generator], chosen: list[bool]) -> None:
         self.world.rngs = list(rngs)
+        self._chosen = list(chosen)
         self._seeded = True
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -241,6 +362,7 @@ class TrackingVectorEnv:
             rng.bit_generator.state = saved
             rngs.append(rng)
         world.rngs = rngs
+        self._chosen = [True] * self.num_envs  # restored generators are the caller's: a pickle keeps them
         self._obs = None if state["obs"] is None else state["obs"].copy()
         self._seeded = state["seeded"]
 

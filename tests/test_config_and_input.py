@@ -313,22 +313,26 @@ def test_raw_aec_env_uses_the_parallel_checks():
 
 
 def test_wrapped_aec_env_checks_and_clips():
-    """tracking_v0.env() adds PettingZoo's ClipOutOfBoundsWrapper: its own AssertionErrors apply."""
+    """tracking_v0.env() checks like the parallel env, at the step of the agent that sent the action,
+    and clips out-of-range actions silently (no PettingZoo ClipOutOfBoundsWrapper warning)."""
     env = tracking_v0.env(num_trackers=N)
     env.reset(seed=0)
-    with pytest.raises(AssertionError, match="nan action"):
+    with pytest.raises(ValueError, match="action of tracker_0 contains NaN or inf"):
         env.step(np.array([math.nan], dtype=np.float32))
-    env.reset(seed=0)
-    with pytest.raises(AssertionError, match=r"action should have shape \(1,\)"):
+    with pytest.raises(ValueError, match="action of tracker_0 contains NaN or inf"):
+        env.step(math.inf)
+    with pytest.raises(ValueError, match=r"action of tracker_0 has shape \(2,\); expected \(1,\)"):
         env.step(np.zeros(2, dtype=np.float32))
-    # Out of range: clipped (with PettingZoo's warning), identical to the bound.
+    with pytest.raises(ValueError, match="the actions of tracker_0 have dtype complex128"):
+        env.step(np.array([0.5 + 1j]))
+    # Out of range: clipped without a warning, identical to the bound; a Python float is accepted.
     env.reset(seed=0)
     twin = tracking_v0.env(num_trackers=N)
     twin.reset(seed=0)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("error")
         for _ in range(10):
-            _aec_cycle(env, [np.array([5.0]), np.array([-3.0])])
+            _aec_cycle(env, [np.array([5.0]), -3.0])
             _aec_cycle(twin, [np.array([1.0], dtype=np.float32), np.array([-1.0], dtype=np.float32)])
     for agent in env.possible_agents:
         np.testing.assert_array_equal(env.observe(agent), twin.observe(agent))
