@@ -64,7 +64,7 @@ import numpy as np
 import torch
 
 from algorithms import checkpoint as ckpt
-from algorithms.logger import EpisodeStats, TrainLogger
+from algorithms.logger import EpisodeStats, Progress, TrainLogger
 from algorithms.multiagent import MULTI_AGENT_MODES, TorchBatch, make_layout
 from algorithms.schedules import BatchSizeSchedule
 
@@ -489,13 +489,15 @@ class OffPolicyLearner:
         log_dir: str | os.PathLike | None = None,
         checkpoint_dir: str | os.PathLike | None = None,
         resume: bool = False,
-        progress_bar: bool = False,
+        progress_bar: bool | Progress = False,
         on_message: Callable[[str], Any] | None = None,
         should_stop: Callable[[OffPolicyLearner], bool] | None = None,
         on_checkpoint: Callable[[OffPolicyLearner, Path], Any] | None = None,
     ) -> OffPolicyLearner:
         """Train until ``total_episodes`` env-episodes have finished in all (counting any before a resume).
 
+        ``progress_bar``: True shows ``algorithms.logger.Progress`` (a bar on a terminal, else a
+        line every few seconds on stderr); pass a ``Progress`` to set its budget or stream.
         ``callback(learner, row)`` runs after every logged row (``row``: the scalars by name plus
         ``"episodes"``); returning ``False`` stops training. ``should_stop(learner)`` is asked
         before every vector step, so at a safe point (between env steps, after an update round,
@@ -543,7 +545,8 @@ class OffPolicyLearner:
 
         cfg = self.config
         rollback = resumed_at if resumed_at is not None else (0 if resume else None)  # metrics.jsonl keeps rows <= this
-        logger = TrainLogger(log_dir, total_episodes, self.num_episodes, progress_bar, rollback, on_message)
+        progress = Progress(total_episodes) if progress_bar is True else (progress_bar or None)
+        logger = TrainLogger(log_dir, total_episodes, self.num_episodes, progress, rollback, on_message, self.elapsed_s)
         clock = {"time": time.perf_counter(), "env_steps": self.num_env_steps, "gradient_steps": self.num_gradient_steps}
         last_saved = self.num_env_steps if resumed_at is not None else None  # the env step of the newest checkpoint
 
@@ -560,7 +563,7 @@ class OffPolicyLearner:
                 if should_stop is not None and should_stop(self):
                     break
                 finished = self._collect_step(env)
-                logger.progress(finished)
+                logger.progress(finished, self.num_episodes, self.elapsed_s)
                 if not finished:
                     continue
                 self._run_due_updates()

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -165,9 +166,82 @@ class EpisodeStats:
         self.error_window.load_state_dict(state["error_window"])
 
 
+class Progress:
+    """What a person watching ``learn`` sees: a tqdm bar on a terminal, otherwise (a log file, CI,
+    nohup) one line every ``interval_s`` seconds on ``stream`` (default stderr). With ``budget_s``
+    both count wall seconds of training against that budget (where the run will stop), else
+    finished episodes against ``total_episodes``.
+    """
+
+    def __init__(
+        self, total_episodes: int, budget_s: float | None = None, interval_s: float = 10.0, stream: Any = None,
+        bar: bool | None = None,
+    ):  # fmt: skip
+        import sys
+
+        self.total_episodes, self.budget_s, self.interval_s = total_episodes, budget_s, interval_s
+        self.stream = sys.stderr if stream is None else stream
+        self.use_bar = bool(getattr(self.stream, "isatty", lambda: False)()) if bar is None else bar
+        self.bar = None
+        self.scalars: dict[str, float] = {}
+        self._next_line = 0.0
+
+    def start(self, episodes: int, elapsed_s: float) -> None:
+        if self.use_bar:
+            from tqdm.auto import tqdm
+
+            if self.budget_s is None:
+                self.bar = tqdm(total=self.total_episodes, initial=min(episodes, self.total_episodes), unit="ep", dynamic_ncols=True, file=self.stream)
+            else:
+                budget = round(self.budget_s, 1)
+                self.bar = tqdm(total=budget, initial=min(round(elapsed_s, 1), budget), unit="s", dynamic_ncols=True, file=self.stream,
+                                bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s of budget [{elapsed}<{remaining}{postfix}]")  # fmt: skip
+        self._next_line = time.perf_counter() + self.interval_s
+
+    def update(self, finished: int, episodes: int, elapsed_s: float) -> None:
+        """Called after every env step; ``finished`` episodes ended in it."""
+        if self.bar is not None:
+            if self.budget_s is None:
+                if finished:
+                    self.bar.update(finished)
+            elif time.perf_counter() >= self._next_line - self.interval_s + 0.5:
+                self.bar.update(min(round(elapsed_s, 1), self.bar.total) - self.bar.n)
+                self._next_line = time.perf_counter() + self.interval_s - 0.5
+        elif time.perf_counter() >= self._next_line:
+            self._next_line = time.perf_counter() + self.interval_s
+            print(self.line(episodes, elapsed_s), file=self.stream, flush=True)
+
+    def line(self, episodes: int, elapsed_s: float) -> str:
+        """One progress record: episodes, elapsed (of the budget), the last logged scalars."""
+        of = f" of {_clock(self.budget_s)} budget" if self.budget_s is not None else f", {episodes / self.total_episodes:.1%} of {self.total_episodes:,} episodes"
+        parts = [f"progress: {episodes:,} episodes, {_clock(elapsed_s)} elapsed{of}"]
+        for key, label in (("rollout/episode_reward_mean", "reward"), ("rollout/estimate_error_m_mean", "error"), ("time/sps", "env-steps/s")):
+            if key in self.scalars and np.isfinite(self.scalars[key]):
+                parts.append(f"{label} {self.scalars[key]:.4g}" + (" m" if label == "error" else ""))
+        return ", ".join(parts)
+
+    def log(self, scalars: dict[str, float]) -> None:
+        self.scalars = dict(scalars)
+        if self.bar is not None:
+            postfix = {"reward": f"{scalars.get('rollout/episode_reward_mean', float('nan')):.3g}"}
+            if "rollout/estimate_error_m_mean" in scalars:
+                postfix["err_m"] = f"{scalars['rollout/estimate_error_m_mean']:.3g}"
+            postfix["sps"] = f"{scalars.get('time/sps', float('nan')):.0f}"
+            self.bar.set_postfix(postfix, refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}" if seconds >= 3600 else f"{seconds // 60}:{seconds % 60:02d}"
+
+
 class TrainLogger:
-    """Writes rows to TensorBoard and ``metrics.jsonl`` under ``log_dir`` (nothing if None) and drives a
-    tqdm bar (ETA, reward, error, SPS) when ``progress_bar``.
+    """Writes rows to TensorBoard and ``metrics.jsonl`` under ``log_dir`` (nothing if None) and
+    drives ``progress`` (a ``Progress``: bar or periodic lines) when given.
 
     ``resume_episodes``: the run resumes from a checkpoint taken after that many episodes (0: a
     resume that found no checkpoint and starts afresh). Rows of ``metrics.jsonl`` logged later by
@@ -184,9 +258,10 @@ class TrainLogger:
         log_dir: str | os.PathLike | None,
         total_episodes: int,
         episodes: int,
-        progress_bar: bool = False,
+        progress: Progress | None = None,
         resume_episodes: int | None = None,
         on_message: Callable[[str], Any] | None = None,
+        elapsed_s: float = 0.0,
     ):
         self.writer = None
         self.jsonl = None
@@ -201,11 +276,9 @@ class TrainLogger:
 
             purge = None if resume_episodes is None else resume_episodes + 1
             self.writer = SummaryWriter(str(log_dir), purge_step=purge)
-        self.bar = None
-        if progress_bar:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=total_episodes, initial=min(episodes, total_episodes), unit="ep", dynamic_ncols=True)
+        self.progress_display = progress
+        if progress is not None:
+            progress.start(episodes, elapsed_s)
 
     def log(self, episodes: int, scalars: dict[str, float]) -> None:
         if self.writer is not None:
@@ -215,16 +288,12 @@ class TrainLogger:
             row = {"episodes": episodes, **{k: (None if np.isnan(v) else v) for k, v in scalars.items()}}
             self.jsonl.write(json.dumps(row) + "\n")
             self.jsonl.flush()
-        if self.bar is not None:
-            postfix = {"reward": f"{scalars.get('rollout/episode_reward_mean', float('nan')):.3g}"}
-            if "rollout/estimate_error_m_mean" in scalars:
-                postfix["err_m"] = f"{scalars['rollout/estimate_error_m_mean']:.3g}"
-            postfix["sps"] = f"{scalars.get('time/sps', float('nan')):.0f}"
-            self.bar.set_postfix(postfix, refresh=False)
+        if self.progress_display is not None:
+            self.progress_display.log(scalars)
 
-    def progress(self, finished: int) -> None:
-        if self.bar is not None and finished:
-            self.bar.update(finished)
+    def progress(self, finished: int, episodes: int, elapsed_s: float) -> None:
+        if self.progress_display is not None:
+            self.progress_display.update(finished, episodes, elapsed_s)
 
     def close(self) -> None:
         if self.writer is not None:
@@ -232,8 +301,8 @@ class TrainLogger:
             self.writer.close()
         if self.jsonl is not None:
             self.jsonl.close()
-        if self.bar is not None:
-            self.bar.close()
+        if self.progress_display is not None:
+            self.progress_display.close()
 
 
 def truncate_jsonl(path: Path, max_episodes: int, on_message: Callable[[str], Any] | None = None) -> None:

@@ -226,6 +226,7 @@ def _train(
     import torch
 
     from algorithms import checkpoint as ckpt
+    from algorithms.logger import Progress
 
     eval_dir = run_dir / "eval"
     periodic = _periodic_eval(cfg, eval_dir, rollback, progress or _stderr) if cfg.run.eval_every else None
@@ -256,7 +257,7 @@ def _train(
                 log_dir=run_dir,
                 checkpoint_dir=ckpt_dir,
                 resume=resume,
-                progress_bar=progress is not None and sys.stderr.isatty(),
+                progress_bar=Progress(cfg.run.episodes, None if budget_s == math.inf else budget_s) if progress is not None else False,
                 on_message=progress or _stderr,
                 should_stop=lambda learner: interrupts.received is not None or learner.elapsed_s >= budget_s,
                 on_checkpoint=write_provenance,

@@ -7,7 +7,7 @@ import pytest
 
 from algorithms import DDPG, SAC, DDPGConfig, GymVectorEnv, SACConfig, TargetMatchVectorEnv
 from algorithms import checkpoint as ckpt
-from algorithms.logger import SCALARS, RollingWindow, truncate_jsonl
+from algorithms.logger import SCALARS, Progress, RollingWindow, truncate_jsonl
 
 SMALL = {"env_id": "target-match", "buffer_size": 4096, "batch_size": 32, "random_episodes": 16, "update_every_episodes": 8, "log_every_episodes": 40}
 
@@ -54,9 +54,29 @@ def test_callback_returning_false_stops_training():
 
 
 def test_progress_bar_runs(capsys):
-    SAC(SACConfig(**SMALL), TargetMatchVectorEnv(8, 1)).learn(80, progress_bar=True)
+    import sys
+
+    SAC(SACConfig(**SMALL), TargetMatchVectorEnv(8, 1)).learn(80, progress_bar=Progress(80, bar=True, stream=sys.stderr))
     err = capsys.readouterr().err
     assert "ep" in err and "reward" in err
+
+
+def test_without_a_terminal_progress_is_a_line_every_interval():
+    import io
+
+    stream = io.StringIO()  # not a TTY: lines, as in a log file or CI
+    SAC(SACConfig(**SMALL), TargetMatchVectorEnv(8, 1)).learn(200, progress_bar=Progress(200, interval_s=0.0, stream=stream))
+    lines = stream.getvalue().splitlines()
+    assert len(lines) > 10 and all(line.startswith("progress: ") for line in lines)
+    assert "of 200 episodes" in lines[-1] and "reward" in lines[-1] and "\r" not in stream.getvalue()
+
+
+def test_with_a_budget_progress_counts_seconds_against_it():
+    progress = Progress(1_000_000, budget_s=1800.0, stream=None)
+    progress.scalars = {"rollout/episode_reward_mean": -300.5, "rollout/estimate_error_m_mean": 20.25, "time/sps": 68.0}
+    assert progress.line(116, 131.0) == (
+        "progress: 116 episodes, 2:11 elapsed of 30:00 budget, reward -300.5, error 20.25 m, env-steps/s 68"
+    )
 
 
 def test_rolling_window_keeps_the_last_values():
