@@ -29,6 +29,7 @@ sizes, and reports it the same way. ``save_dir`` keeps the policy of every row
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +44,7 @@ from experiments.paths import make_dir
 TRANSIENT = (3, 75)
 STEADY = (126, 200)
 YARDSTICKS = ("predefined", "reference-orbit")
+PROGRESS_EVERY_S = 10.0  # a progress line on stderr between the table rows
 
 
 @dataclass(frozen=True)
@@ -134,10 +136,14 @@ def ours(
     chunk = max(cfg.run.num_envs, 16)
     points, trained, next_eval = [], 0.0, eval_every_s
     name = f"{cfg.run.algorithm} ({cfg.run.name})"
+    next_line = time.perf_counter() + PROGRESS_EVERY_S
     while trained < budget_s:
         start = time.perf_counter()
         learner.learn(learner.num_episodes + chunk)
         trained += time.perf_counter() - start
+        if time.perf_counter() >= next_line:  # a person sees the row being trained between rows
+            next_line = time.perf_counter() + PROGRESS_EVERY_S
+            print(f"progress: {name}: {trained:.0f} of {budget_s:.0f} s trained, {learner.num_episodes:,} episodes", file=sys.stderr, flush=True)
         if trained >= next_eval or trained >= budget_s:
             point = yardsticks.point(name, LearnedPolicy.of_run(learner, cfg, name), trained, learner.num_episodes)
             if save_dir is not None:
