@@ -69,7 +69,8 @@ def beyond_the_paper(out: Path, episodes: int = 1000, progress: Callable[[str], 
         label = f"{n}x{m}"
         progress(f"beyond the paper, {n} x {m}: {', '.join(paths)} on {episodes} episodes")
         table, rows = tracking_bench.accuracy_table(
-            [PRESET], [ESTIMATOR], paths, populations=[(n, m)], episodes=episodes, reference=(ESTIMATOR, reference)
+            [PRESET], [ESTIMATOR], paths, populations=[(n, m)], episodes=episodes, reference=(ESTIMATOR, reference),
+            on_row=progress,
         )
         config = TrackingConfig(target_preset=PRESET, estimator=ESTIMATOR, num_trackers=n, num_targets=m)
         error_figure = plots.error_per_step(

@@ -462,7 +462,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         reps=args.bootstrap_reps, study_episodes=args.study_episodes, workers=args.workers, progress=_info,
         beyond_episodes=args.beyond_episodes,
     )
-    print(report)
+    import json
+    from pathlib import Path
+
+    out = Path(args.out)
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    for line in reproduce.claim_lines(summary):
+        print(line)
+    print(f"report: {out / 'report.md'} ({len(report.splitlines())} lines; figures in {out / 'figures'})")
     return 0
 
 

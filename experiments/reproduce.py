@@ -51,6 +51,16 @@ SHIPPED = (
 )
 SHIP_FILES = ("config.toml", "provenance.json", "metrics.jsonl", "checkpoints/final.pt", "eval/summary.json", "eval/report.md")
 
+REPORT_MARKER = ".rostrack-reproduce"  # marks a folder `reproduce` wrote, which a later run may replace
+# What the report does not test, said in the report itself.
+NOT_TESTED = (
+    "the algorithm comparison (section V-B, Figs. 2-3: SAC(a) outperforms DDPG and TD3; SAC(c) best on Test 2b): "
+    "it needs 4 learners x 3 reward tests x several seeds (issue 14)",
+    "the paper's training budget: the shipped policies trained for minutes on 2 CPU cores (their TRAINED.md "
+    "gives episodes and wall time), against the paper's 2M episodes; a gap to the paper can be the budget",
+    "the sea trials (section VI)",
+)
+
 # The paper's numbers (section V-D, V-C) that the report checks.
 PAPER = {
     "early_relative_change": -0.17,  # SAC(a) vs predefined, IQM at the beginning of the trial
@@ -170,7 +180,10 @@ def reproduce(
 
     progress = progress or _progress_default
     start = time.perf_counter()
+    if (Path(out) / REPORT_MARKER).is_file():
+        overwrite = True  # our own previous report: the main job can simply be run again
     out = prepare_output_dir(out, overwrite=overwrite, what="report folder")
+    (out / REPORT_MARKER).write_text("a rostrack reproduce report folder: the next run replaces it\n", encoding="utf-8")
     figures = out / "figures"
     if retrain:
         sources = _retrain(out, workers, progress)
@@ -361,6 +374,24 @@ def claims(sum15: dict, sum15_orbit: dict, sum200: dict, shapes: dict, study: An
     return out
 
 
+def verdict_class(verdict: str) -> str:
+    """"reproduced", "partly", "not reproduced", "inconclusive" or "not tested" for one claim's verdict."""
+    if verdict.startswith(("reproduces the direction", "partly", "SAC(a) better")):
+        return "partly"
+    if verdict.startswith("reproduces"):
+        return "reproduced"
+    if verdict.startswith(("does not", "differs")):
+        return "not reproduced"
+    if verdict.startswith("inconclusive"):
+        return "inconclusive"
+    return "not tested"
+
+
+def claim_lines(report: dict) -> list[str]:
+    """One line per claim for the terminal: its verdict class and the claim."""
+    return [f"{verdict_class(c['verdict'])}: {c['claim']} (paper {c['paper']}, measured {c['measured']})" for c in report["claims"]]
+
+
 def render_report(report: dict, out: Path, labels: dict, study: Any) -> str:
     from experiments import reporting
 
@@ -382,6 +413,13 @@ def render_report(report: dict, out: Path, labels: dict, study: Any) -> str:
     ]
     for c in report["claims"]:
         lines.append(f"| {c['claim']} | {c['paper']} | {c['measured']} | {c['verdict']} |")
+    lines += [
+        "",
+        "How each verdict is computed and why some differ from the paper: "
+        "[docs/reproduction.md](../../docs/reproduction.md) (in the repository). Not tested here:",
+        "",
+    ]
+    lines += [f"- {item}" for item in NOT_TESTED]
     lines += ["", "## Test 2b, 15 m depth (Fig. 7)", "", reporting.summary_tables(report["test2b_15m"])]
     lines.append(reporting.figure_links(report["figures"]["errors_15m"], out, "Error per step, learned policies against the predefined path (Fig. 7)"))
     lines.append(reporting.figure_links(report["figures"]["trajectories"], out, "Episode 0 of each policy: tracker (blue dots), estimates (red squares), target (star) (Fig. 4)"))

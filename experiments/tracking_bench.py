@@ -16,8 +16,9 @@ verdict only where they all agree.
 
 from __future__ import annotations
 
+import functools
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -84,10 +85,12 @@ def accuracy_table(
     presets: Sequence[str | None], estimators: Sequence[str], paths: Sequence[str],
     populations: Sequence[tuple[int, int]] = ((1, 1),), episodes: int = 1000, range_noise_m: float = 1.0,
     overrides: dict[str, Any] | None = None, reference: tuple[str, str] | None = None,
+    on_row: Callable[[str], Any] = functools.partial(print, flush=True),
 ) -> tuple[str, list[dict[str, Any]]]:  # fmt: skip
     """Markdown tables of tracking accuracy for every (preset, N x M, estimator, path), then every
     row against the ``reference`` (estimator, path) of its preset and population (default: the
-    first estimator and path) under each metric (``comparison_line``)."""
+    first estimator and path) under each metric (``comparison_line``). Each accuracy row also goes
+    to ``on_row`` as it is measured (default: printed)."""
     from rostrack_mpe import TrackingConfig
 
     reference = reference or (estimators[0], paths[0])
@@ -115,7 +118,7 @@ def accuracy_table(
                 f"| {row['preset']} | {row['population']} | {estimator} | {path} | {row['steady_iqm']:.2f} | "
                 f"{row['steady_mean_step_iqm']:.2f} | {row['early_iqm']:.2f} | {row['lost']:.1%} | {row['terminated']:.1%} |"
             )
-            print(line, flush=True)
+            on_row(line)
             lines.append(line)
     lines += [
         "",

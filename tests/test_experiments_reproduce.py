@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -56,12 +57,21 @@ def test_reproduce_on_shipped_checkpoints(tmp_path):
     assert all(np.isfinite(row["steady_iqm"]) for population in beyond.values() for row in population["rows"])
     assert "## Beyond the paper: moving targets and teams" in report and "### 5 x 5" in report
     assert (out / "figures" / "beyond_errors_3x3.png").is_file() and (out / "figures" / "beyond_trajectories_5x5.png").is_file()
-    # an existing report folder is refused without --overwrite
-    again = subprocess.run(
-        [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "2", "--out", "rep"],
-        cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=120,
-    )
-    assert again.returncode != 0 and "already exists" in again.stderr and "Traceback" not in again.stderr
+    # the terminal gets one line per claim and the report's path, not the report
+    lines = proc.stdout.splitlines()
+    assert len(lines) == len(summary["claims"]) + 1 and lines[-1].startswith(f"report: {Path('rep') / 'report.md'}")
+    assert all(line.split(":")[0] in ("reproduced", "partly", "not reproduced", "inconclusive", "not tested") for line in lines[:-1])
+    assert "Not tested here" in report and "algorithm comparison" in report
+    # running the main job again replaces its own report; a folder it did not write is refused
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    for folder, ok in (("rep", True), ("other", False)):
+        again = subprocess.run(
+            [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "2", "--bootstrap-reps", "20", "--study-episodes", "1", "--beyond-episodes", "0", "--out", folder],
+            cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert (again.returncode == 0) == ok and "Traceback" not in again.stderr, again.stderr
+    assert "already exists" in again.stderr and (tmp_path / "other" / "notes.txt").read_text() == "mine"
 
 
 def test_retrain_trains_each_shipped_config_in_the_process_pool(tmp_path, monkeypatch):
