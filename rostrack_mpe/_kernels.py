@@ -276,14 +276,16 @@ def log_error_reward(
     tracker_pos, estimate, has_estimate, error_km, floor_km, max_distance, min_distance, collision_km,
     far_penalty, near_penalty, collision_penalty, reward, terminated,
 ):  # fmt: skip
-    """r = -mean_m log(max(e_m, floor) / floor) + r_terminal: pays for the tracking error itself
-    (each halving of every target's error is worth log 2 per step, at any scale), with no term for
-    the distance to a target; the terminal tests are the paper's (eq. 8)."""
+    """r = mean_m log(d_max / clip(e_m, floor, d_max)) + r_terminal: pays for the tracking error
+    itself (each halving of every target's error is worth log 2 per step, at any scale), with no
+    term for the distance to a target; the terminal tests are the paper's (eq. 8). Every step's
+    reward is >= 0, so ending an episode early never pays (with -log e alone, every step costs,
+    and a learner found that flying beyond d_max, -100 once, beat tracking to the end)."""
     num_targets = estimate.shape[1]
     for b in range(tracker_pos.shape[0]):
         r = 0.0
         for m in range(num_targets):
-            r -= math.log(max(error_km[b, m], floor_km) / floor_km)
+            r += math.log(max_distance / min(max(error_km[b, m], floor_km), max_distance))
         penalty, done = _terminal_penalty(
             tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km,
             far_penalty, near_penalty, collision_penalty,

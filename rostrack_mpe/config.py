@@ -116,8 +116,9 @@ class TrackingConfig:
     max_distance_km: float = 1.5  # d_max: beyond it -100 and the episode terminates
     min_distance_km: float = 0.02  # d_min: closer than this -1 and the episode terminates
     tracker_collision_km: float = 0.08  # two trackers closer than this: -10, terminate (public code)
-    # reward_form="log_error": r = -mean over targets of log(max(e, floor) / floor), plus eq. 8's
-    # terminal penalties; errors below the floor earn nothing more
+    # reward_form="log_error": r = mean over targets of log(d_max / clip(e, floor, d_max)), plus
+    # eq. 8's terminal penalties; errors below the floor earn nothing more, and no step's reward is
+    # negative (so ending the episode early never pays)
     reward_error_floor_m: float = 0.1
     # Potential-based shaping (Ng et al. 1999) with potential -error_shaping * sum_j log(e_j):
     # adds error_shaping * (log e_t - shaping_gamma * log e_{t+1}) per step, which leaves the optimal

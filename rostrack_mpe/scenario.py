@@ -68,7 +68,7 @@ class TrackingScenario:
 
     def reward(self, world: TrackingWorld, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Shared reward [B] and termination flags [B] of the step just taken: the paper's (eqs. 6-8),
-        the public code's, or ``log_error`` (minus the log tracking error, with eq. 8's terminal tests).
+        the public code's, or ``log_error`` (the log of d_max over the tracking error, with eq. 8's terminal tests).
 
         ``error`` is ``estimate_error_km(world)`` of this step.
         """

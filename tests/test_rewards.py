@@ -66,20 +66,21 @@ def test_paper_reward_collision_of_two_trackers_and_two_targets():
 
 
 def test_log_error_reward_one_and_two_targets():
-    # -log(2 m / 0.1 m) = -log 20
-    assert _log_error([[0.0, 0.0]], [[0.5, 0.0]], [2.0]) == pytest.approx((-math.log(20.0), False))
-    # below the floor the error counts as the floor: 0
-    assert _log_error([[0.0, 0.0]], [[0.5, 0.0]], [0.05]) == pytest.approx((0.0, False))
-    # two targets: the mean of -log 20 and -log 400; no distance term however close the tracker is
+    # log(d_max / e) = log(1500 m / 2 m) = log 750
+    assert _log_error([[0.0, 0.0]], [[0.5, 0.0]], [2.0]) == pytest.approx((math.log(750.0), False))
+    # below the floor the error counts as the floor: log(1500 / 0.1); beyond d_max it earns 0, never less
+    assert _log_error([[0.0, 0.0]], [[0.5, 0.0]], [0.05]) == pytest.approx((math.log(15000.0), False))
+    assert _log_error([[0.0, 0.0]], [[0.5, 0.0]], [4000.0]) == pytest.approx((0.0, False))
+    # two targets: the mean of log 750 and log 37.5; no distance term however close the tracker is
     two = _log_error([[0.0, 0.0]], [[0.03, 0.0], [0.0, 0.5]], [2.0, 40.0])
-    assert two == pytest.approx((-(math.log(20.0) + math.log(400.0)) / 2.0, False))
+    assert two == pytest.approx(((math.log(750.0) + math.log(37.5)) / 2.0, False))
 
 
 def test_log_error_reward_keeps_the_terminal_penalties():
-    assert _log_error([[0.0, 0.0]], [[1.6, 0.0]], [2.0]) == pytest.approx((-math.log(20.0) - FAR_PENALTY, True))
-    assert _log_error([[0.0, 0.0]], [[0.01, 0.0]], [2.0]) == pytest.approx((-math.log(20.0) - NEAR_PENALTY, True))
+    assert _log_error([[0.0, 0.0]], [[1.6, 0.0]], [2.0]) == pytest.approx((math.log(750.0) - FAR_PENALTY, True))
+    assert _log_error([[0.0, 0.0]], [[0.01, 0.0]], [2.0]) == pytest.approx((math.log(750.0) - NEAR_PENALTY, True))
     collided = _log_error([[0.0, 0.0], [0.05, 0.0]], [[0.5, 0.0]], [2.0])
-    assert collided == pytest.approx((-math.log(20.0) - TRACKER_COLLISION_PENALTY, True))
+    assert collided == pytest.approx((math.log(750.0) - TRACKER_COLLISION_PENALTY, True))
 
 
 def test_reference_reward_constants_and_terms():
@@ -107,5 +108,5 @@ def test_log_error_env_reward_matches_the_info_errors():
     for _ in range(20):
         _, reward, terminated, _, info = env.step(np.full((4, 1, 1), 0.4))
         live = ~terminated[:, 0]
-        expected = -np.log(np.maximum(info["error_m"][:, 0], 0.1) / 0.1)
+        expected = np.log(1500.0 / np.clip(info["error_m"][:, 0], 0.1, 1500.0))
         np.testing.assert_allclose(reward[live, 0], expected[live], rtol=1e-5)
