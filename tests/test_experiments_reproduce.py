@@ -9,23 +9,30 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.policies import SHIPPED_DIR
+from experiments.config import load_config
+from experiments.policies import SHIPPED_DIR, shipped_policies
 from experiments.reproduce import SHIPPED
 
 ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy", "ROSTRACK_DEBUG": ""}
 
 
-@pytest.mark.parametrize("shipped", SHIPPED, ids=lambda s: s.name)
-def test_shipped_policy_files(shipped):
-    folder = SHIPPED_DIR / shipped.name
+@pytest.mark.parametrize("name", sorted({*shipped_policies(), *(s.name for s in SHIPPED)}))
+def test_shipped_policy_files(name):
+    folder = SHIPPED_DIR / name
     for rel in ("config.toml", "provenance.json", "metrics.jsonl", "checkpoints/final.pt", "TRAINED.md"):
-        assert (folder / rel).is_file(), f"{shipped.name}: {rel} missing"
+        assert (folder / rel).is_file(), f"{name}: {rel} missing"
     prov = json.loads((folder / "provenance.json").read_text())
     assert prov["command"].startswith("rostrack train ")
     assert prov["seed"] >= 0 and prov["episodes"] > 0 and prov["wall_s"] > 0
     assert (folder / "checkpoints" / "final.pt").stat().st_size < 2_000_000  # small: no replay buffer
     trained = (folder / "TRAINED.md").read_text()
     assert prov["command"] in trained and "wall time" in trained
+    if (folder / "checkpoints" / "final.pt").read_bytes().startswith(b"ROSTRACK-CHECKPOINT"):
+        from algorithms.base import read_checkpoint
+
+        state = read_checkpoint(folder / "checkpoints" / "final.pt")  # digest verified, weights finite
+        assert state["counters"]["num_episodes"] == prov["episodes"]
+        assert state["config"]["env_kwargs"]["target_preset"] == load_config(folder / "config.toml").env.target_preset
 
 
 def test_reproduce_on_shipped_checkpoints(tmp_path):
