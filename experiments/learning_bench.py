@@ -12,7 +12,7 @@ the learner maximises (discounted); it shows how much the reward pays for a bett
 * ``predefined``: ``PredefinedPath``, our circle guidance round the LS estimate (the issue's
   yardstick);
 * ``reference-orbit``: ``ReferenceOrbit``, the public code's ``circle_path`` heuristic, which is
-  what the paper's "predefined path" curves were flown with (reference-code-behaviour.md 5.5).
+  what the paper's "predefined path" curves were flown with (docs/reference-code.md, section 5.5).
 
 The table also carries an oracle row: ``TrueTargetCircle`` flies the predefined circle round the
 *true* target from the first step (it reads the world state, so it is an instrument, not a

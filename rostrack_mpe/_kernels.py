@@ -7,7 +7,7 @@ compiled with numba, the same code serves a PettingZoo env (B = 1, where numpy's
 would dominate) and a vector env of thousands (where the loops run at C speed with no temporaries).
 
 Equation references are to the paper (Masmitja et al.) and to the public-code account in
-``shared/paper/reference-code-behaviour.md``.
+``docs/reference-code.md``.
 """
 
 from __future__ import annotations

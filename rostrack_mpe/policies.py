@@ -24,7 +24,7 @@ The policies see only the observation (never the true target). They read it thro
   it at radius ``R = max(sqrt(2) * depth, 1.1 * minimum turning radius)`` with a vector-field
   guidance law. Stateless.
 * ``ReferenceOrbit``: the public code's approach-then-orbit heuristic ``utilities.circle_path``
-  (reference-code-behaviour.md section 5.5), radius 110 m. Stateful (step counter, turn direction).
+  (docs/reference-code.md, section 5.5), radius 110 m. Stateful (step counter, turn direction).
 * ``StraightRun``: constant zero yaw; the collinear geometry that the LS cannot solve. Stateless.
 * ``LeadPath``: the predefined circle for moving targets (needs a velocity-carrying estimator,
   "ekf" or "pf"; otherwise it is ``PredefinedPath``): round where the target is going, flown
