@@ -463,13 +463,21 @@ def read_metrics(folder: str | Path) -> tuple[str, dict[str, np.ndarray], RunCon
     path = folder / "metrics.jsonl"
     if not path.is_file():
         raise UserError(f"{folder}: no metrics.jsonl (not a training run folder?)")
-    rows = []
-    with open(path, encoding="utf-8") as f:
-        for line in f:
+    rows, skipped = [], []
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for number, line in enumerate(f, 1):
             try:
-                rows.append(json.loads(line))
+                row = json.loads(line)
             except ValueError:
-                continue
+                row = None
+            if isinstance(row, dict) and isinstance(row.get("episodes"), (int, float)):
+                rows.append(row)
+            else:
+                skipped.append(number)
+    if skipped:
+        import warnings
+
+        warnings.warn(f"{path}: skipped {len(skipped)} line(s) that are not log rows (line {', '.join(map(str, skipped[:5]))})", stacklevel=2)
     if not rows:
         raise UserError(f"{path}: no rows")
 

@@ -130,3 +130,14 @@ def test_truncation_drops_lines_that_are_not_rows_and_names_them(tmp_path):
         truncate_jsonl(path, 20)
     lines = path.read_text().splitlines()
     assert lines[:2] == good[:2] and json.loads(lines[2])["episodes"] == 5 and len(lines) == 3
+
+
+def test_read_metrics_skips_lines_that_are_not_rows_and_says_so(tmp_path):
+    from experiments.training import read_metrics
+
+    (tmp_path / "metrics.jsonl").write_bytes(
+        b'{"episodes": 50, "rollout/episode_reward_mean": 1.0}\n[1, 2]\n"text"\n\xff\xfe\n{"episodes": 100}\n{"torn": '
+    )
+    with pytest.warns(UserWarning, match=r"skipped 4 line\(s\) that are not log rows \(line 2, 3, 4, 6\)"):
+        _, data, _ = read_metrics(tmp_path)
+    assert data["episode"].tolist() == [50.0, 100.0]
