@@ -6,26 +6,21 @@ counts ``B`` env-steps) for B in {1, 64, 1024, 4096}, with 1 tracker / 1 target 
 auto-reset on and off. Actions are uniform random in [-1, 1], drawn before the timed loop. Each
 cell is warmed up (numba compilation, first resets) and then timed for at least ``min_time_s``.
 
-Learners: ``scripts/bench_learner.py`` (written separately) is imported if it exists and asked
-for its table (``learner_table(quick=...)`` if it has one, else its ``bench_updates(args)``
-formatted here); otherwise the table says it is unavailable.
+Learners: gradient updates per second of ours (and SB3's, with the ``bench`` extra) from
+``experiments.learner_bench``.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import platform
 import time
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 BATCH_SIZES = (1, 64, 1024, 4096)
 POPULATIONS = ((1, 1), (3, 3))
-REPO_ROOT = Path(__file__).resolve().parent.parent
-LEARNER_SCRIPT = REPO_ROOT / "scripts" / "bench_learner.py"
 
 
 def _timed(step_once, min_time_s: float, min_iters: int = 3) -> tuple[int, float]:
@@ -129,55 +124,38 @@ def env_table(min_time_s: float = 1.0, batch_sizes: Sequence[int] = BATCH_SIZES,
     ]
     for row in rows:
         lines.append(f"| {row['face']} | {row['N/M']} | {row['B']} | {row['autoreset']} | {row['env_steps_per_s']:,.0f} |")
+    if reference is None:
+        lines += ["", "(MPE2 simple_spread_v3 reference row skipped: mpe2 is not installed; `pip install -e \".[bench]\"`)"]
     return "\n".join(lines) + "\n", rows
 
 
 def learner_table(quick: bool = False) -> tuple[str, Any]:
-    """The learners' update-throughput table from ``scripts/bench_learner.py``, if it exists.
+    """The learners' update-throughput table (``experiments.learner_bench.bench_updates``)."""
+    import argparse
 
-    The script may expose ``learner_table(quick=...) -> str`` (preferred), or
-    ``bench_table(quick=...) -> str``; anything else is reported as unavailable.
-    """
-    if not LEARNER_SCRIPT.is_file():
-        return f"(learner benchmark unavailable: {LEARNER_SCRIPT.relative_to(REPO_ROOT)} does not exist)\n", None
-    spec = importlib.util.spec_from_file_location("rostrack_bench_learner", LEARNER_SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    try:
-        spec.loader.exec_module(module)
-    except Exception as exc:  # an optional script written elsewhere: report, do not crash
-        return f"(learner benchmark unavailable: importing {LEARNER_SCRIPT.name} failed: {type(exc).__name__}: {exc})\n", None
-    for name in ("learner_table", "bench_table"):
-        func = getattr(module, name, None)
-        if callable(func):
-            result = func(quick=quick)
-            text = result[0] if isinstance(result, tuple) else result
-            return (str(text).rstrip() + "\n"), result
-    func = getattr(module, "bench_updates", None)
-    if callable(func):
-        import argparse
+    import torch
 
-        batches = [32] if quick else [32, 256, 2048]
-        args = argparse.Namespace(
-            batches=batches, threads=1, repeats=1 if quick else 5, seconds_per_run=0.05 if quick else 0.5,
-            obs_dim=7, skip_sb3=quick, skip_loop=True, env="tracking", loop_episodes=2400,
-        )
-        import torch
+    from experiments import learner_bench
 
-        torch.set_num_threads(1)
-        rows = func(args)
-        names = list(dict.fromkeys(r["learner"] for r in rows))
-        cell = {(r["learner"], r["batch"]): r for r in rows}
-        lines = [
-            f"Gradient updates per second, 1 torch thread (`scripts/bench_learner.py`; full table: "
-            f"`python scripts/bench_learner.py`{', here --quick' if quick else ''}):",
-            "",
-            "| learner | " + " | ".join(f"batch {b}" for b in batches) + " |",
-            "|---|" + "---:|" * len(batches),
-        ]
-        for name in names:
-            lines.append(f"| {name} | " + " | ".join(f"{cell[name, b]['updates_per_s']:,.0f}" for b in batches) + " |")
-        return "\n".join(lines) + "\n", rows
-    return f"(learner benchmark unavailable: {LEARNER_SCRIPT.name} has neither learner_table(quick=...) nor bench_updates(args))\n", None
+    batches = [32] if quick else [32, 256, 2048]
+    args = argparse.Namespace(
+        batches=batches, threads=1, repeats=1 if quick else 5, seconds_per_run=0.05 if quick else 0.5,
+        obs_dim=7, skip_sb3=quick, skip_loop=True, env="tracking", loop_episodes=2400,
+    )
+    torch.set_num_threads(1)
+    rows = learner_bench.bench_updates(args)
+    names = list(dict.fromkeys(r["learner"] for r in rows))
+    cell = {(r["learner"], r["batch"]): r for r in rows}
+    lines = [
+        f"Gradient updates per second, 1 torch thread (full table: `python -m experiments.learner_bench`"
+        f"{', here --quick' if quick else ''}):",
+        "",
+        "| learner | " + " | ".join(f"batch {b}" for b in batches) + " |",
+        "|---|" + "---:|" * len(batches),
+    ]
+    for name in names:
+        lines.append(f"| {name} | " + " | ".join(f"{cell[name, b]['updates_per_s']:,.0f}" for b in batches) + " |")
+    return "\n".join(lines) + "\n", rows
 
 
 def machine_line() -> str:

@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("compare", help="policies and baselines side by side on the same seeds; writes a markdown report", description="Evaluate several policies on identical episodes and write report.md (tables and figures), summary.json and errors_<name>.npy.")
-    p.add_argument("policies", nargs="+", help=POLICY_HELP)
+    p.add_argument("policies", nargs="+", help=POLICY_HELP + "; NAME=POLICY names it in the report (two checkpoints of one run default to RUN-STEM, e.g. quick-final)")
     _eval_args(p)
     p.add_argument("--reference", default=None, help="reference policy (default: predefined, added if missing); 'none' for none")
     p.add_argument("--out", default=None, help="report folder (default: runs/compare/<names>)")
@@ -126,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=200, help="steps (the video stops earlier at a termination)")
     p.add_argument("--fps", type=float, default=10.0)
     p.add_argument("--size", type=int, default=None, help="frame size in pixels (env render_size_px)")
+    p.add_argument("--view", choices=("follow", "fixed"), default="follow", help="camera: 'follow' fits each frame to the trackers' recent path and the targets (default); 'fixed' is the env's 4 km square")
+    p.add_argument("--zoom", type=float, default=None, metavar="Z", help="a fixed camera Z times closer than the env's 4 km square, centred on the targets (overrides --view)")
     p.add_argument("--config", default=None, help="env config (default: the policy's training config, else test2b)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.set_defaults(func=cmd_render)
@@ -142,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true", help="print the runs and exit")
     p.set_defaults(func=cmd_sweep)
 
-    p = sub.add_parser("bench", help="environment and learner throughput tables; `bench learn`: wall time to a good policy", description="`rostrack bench`: env-steps/s of the PettingZoo and vector envs (and learner updates/s if scripts/bench_learner.py exists). `rostrack bench learn`: train a config (default: fast) and evaluate it every few minutes of training wall time against the predefined path on paired states.")
+    p = sub.add_parser("bench", help="environment and learner throughput tables; `bench learn`: wall time to a good policy", description="`rostrack bench`: env-steps/s of the PettingZoo and vector envs and learner updates/s. `rostrack bench learn`: train a config (default: fast) and evaluate it every few minutes of training wall time against the predefined path on paired states.")
     p.add_argument("what", nargs="?", choices=("throughput", "learn", "estimators", "tracking"), default="throughput", help="throughput tables (default), the learning-speed table, estimator speed (`estimators`: env-steps/s per estimator and particle count, and the particles-vs-error curve), or moving-target accuracy (`tracking`)")
     p.add_argument("--config", default="fast", help="bench learn: the run config to train (default fast)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="bench learn: override a config value; bench tracking: an env.KEY=VALUE override of every row's env (repeatable)")
@@ -179,8 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     q = psub.add_parser("training", help="training curves: rolling reward mean/SD and estimate error (Figs. 2, 3)")
     q.add_argument("runs", nargs="+", help="run folders (with metrics.jsonl)")
     q.add_argument("--group", action="append", default=[], metavar="TITLE=RUN1,RUN2", help="one panel column per group (default: all runs in one)")
-    q.add_argument("--reward-window", type=int, default=None)
-    q.add_argument("--error-window", type=int, default=None)
+    q.add_argument("--reward-window", type=int, default=None, help="label the reward curves with this rolling window (default: each run's [run] reward_window)")
+    q.add_argument("--error-window", type=int, default=None, help="label the error curves with this rolling window (default: each run's [run] error_window)")
     q.add_argument("--out", required=True, help="output stem (writes STEM.png and STEM.svg)")
     q.set_defaults(func=cmd_plot_training)
     q = psub.add_parser("trajectories", help="one episode per policy with the estimates (Fig. 4)")
@@ -190,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--config", default=None)
     q.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
     q.add_argument("--own-env", action="store_true", help="run each policy on its own training env (as Fig. 6)")
+    q.add_argument("--share-axes", action="store_true", help="the same limits in every panel, so loop sizes compare (as Fig. 6)")
     q.add_argument("--out", required=True, help="output stem")
     q.set_defaults(func=cmd_plot_trajectories)
     q = psub.add_parser("loop-radius", help="LS error against the loop radius, 30 vs 300 points, 200 m depth (Fig. 5)")
@@ -199,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--windows", default="30,300", help="LS windows (points), comma-separated")
     q.add_argument("--out", required=True, help="output stem")
     q.set_defaults(func=cmd_plot_loop_radius)
-    q = psub.add_parser("depth", help="trajectories of agents trained at different depths, each on its own env (Fig. 6)")
+    q = psub.add_parser("depth", help="trajectories of agents trained at different depths, each on its own env, on one scale (Fig. 6)")
     q.add_argument("policies", nargs="+", help="e.g. saca-test2b-15m saca-depth200")
     q.add_argument("--seed", type=seed_arg, default=1_000_000)
     q.add_argument("--steps", type=int, default=200)
@@ -293,18 +296,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from experiments import compare, reporting
-    from experiments.paths import prepare_output_dir
 
     _eval_common(args)
+    specs = compare.resolve_policies(args.policies)  # NAME=PATH or plain; unique names
     if args.out is None:
-        safe = "-vs-".join(Path(p).name for p in args.policies)[:120]
+        safe = "-vs-".join(s.name for s in specs)[:120]
         args.out = str(Path("runs") / "compare" / safe)
-    out = prepare_output_dir(args.out, overwrite=args.overwrite, what="report folder")
-    summary = compare.compare(
-        args.policies, out, config_path=args.config, overrides=args.sets, episodes=args.episodes,
-        steps=args.steps, seed=args.seed, reference=_reference(args.reference),
-        reps=args.bootstrap_reps, record=1, title=args.title, progress=_info,
-    )
+    out = Path(args.out)
+    # Written into a hidden folder beside --out and renamed into place at the end: a failed
+    # comparison leaves nothing that blocks the retry.
+    with compare.staged_output_dir(out, overwrite=args.overwrite, what="report folder") as staging:
+        summary = compare.compare(
+            specs, staging, config_path=args.config, overrides=args.sets, episodes=args.episodes,
+            steps=args.steps, seed=args.seed, reference=_reference(args.reference),
+            reps=args.bootstrap_reps, record=1, title=args.title, progress=_info, final_dir=out,
+        )
     summary.pop("_results")
     print(reporting.summary_tables(summary))
     _info(f"wrote {out / 'report.md'}")
@@ -328,9 +334,11 @@ def cmd_render(args: argparse.Namespace) -> int:
     spec = resolve_policy(args.policy)
     cfg = _env_for(spec, args.config, args.sets)
     env = cfg.env if args.size is None else cfg.env.replace(render_size_px=args.size)
-    frames, info = render.episode_frames(spec.make(env), env, seed=args.seed, steps=args.steps)
+    if args.zoom is not None and not args.zoom > 0:
+        raise UserError(f"--zoom must be > 0, got {args.zoom}")
+    frames, info = render.episode_frames(spec.make(env), env, seed=args.seed, steps=args.steps, view=args.view, zoom=args.zoom)
     render.write_video(frames, out, fps=args.fps)
-    _info(f"{spec.name}: {info['steps']} steps ({info['ended']}), final error {info['final_error_m']:.2f} m")
+    _info(f"{spec.name}: {info['steps']} steps ({info['ended']}), final error {info['final_error_m']:.2f} m, {info['view']} camera")
     print(out)
     return 0
 
@@ -477,13 +485,13 @@ def cmd_plot_training(args: argparse.Namespace) -> int:
     from experiments import plots, training
 
     runs = {}
-    windows = []
+    windows = {}
     for folder in args.runs:
         name, data, cfg = training.read_metrics(folder)
         if name in runs:
             raise UserError(f"two run folders are named {name!r}; plot training keys runs by folder name")
         runs[name] = data
-        windows.append(cfg.run if cfg is not None else None)
+        windows[name] = cfg.run if cfg is not None else None
     groups = None
     if args.group:
         groups = {}
@@ -496,8 +504,9 @@ def cmd_plot_training(args: argparse.Namespace) -> int:
             if unknown:
                 raise UserError(f"--group {item!r}: unknown runs {unknown}; allowed: {', '.join(runs)}")
             groups[title] = members
-    reward_window = args.reward_window or next((w.reward_window for w in windows if w), 1000)
-    error_window = args.error_window or next((w.error_window for w in windows if w), 100)
+    # each run's own logging windows label its curves (a run without its config.toml: the defaults)
+    reward_window = args.reward_window or {n: w.reward_window if w else 1000 for n, w in windows.items()}
+    error_window = args.error_window or {n: w.error_window if w else 100 for n, w in windows.items()}
     files = plots.training_curves(runs, _stem(args.out), reward_window, error_window, groups)
     print("\n".join(files))
     return 0
@@ -512,13 +521,12 @@ def _stem(out: str) -> Path:
 
 def cmd_plot_trajectories(args: argparse.Namespace) -> int:
     from experiments import plots
-    from experiments.compare import eval_run_config
+    from experiments.compare import eval_run_config, resolve_policies
     from experiments.evaluation import evaluate_policy
-    from experiments.policies import resolve_policy
 
     _positive("--steps", args.steps)
     stem = _stem(args.out)
-    specs = [resolve_policy(p) for p in args.policies]
+    specs = resolve_policies(args.policies)  # NAME=PATH or plain; unique names
     common = eval_run_config(specs, args.config, args.sets)
     panels = {}
     for spec in specs:
@@ -526,12 +534,12 @@ def cmd_plot_trajectories(args: argparse.Namespace) -> int:
         res = evaluate_policy(spec.make(env), env, episodes=1, steps=args.steps, seed=args.seed, record=1, name=spec.name)
         title = f"{spec.name} (depth {env.depth_m:g} m)" if args.own_env else spec.name
         panels[f"{title}: final error {res.errors[0, -1]:.2f} m"] = res.trajectories
-    print("\n".join(plots.trajectories(panels, stem)))
+    print("\n".join(plots.trajectories(panels, stem, share_axes=args.share_axes)))
     return 0
 
 
 def cmd_plot_depth(args: argparse.Namespace) -> int:
-    args.config, args.sets, args.own_env = None, [], True
+    args.config, args.sets, args.own_env, args.share_axes = None, [], True, True
     return cmd_plot_trajectories(args)
 
 

@@ -1,7 +1,7 @@
 """Benchmark the learners: gradient updates per second against Stable-Baselines3, and whole-loop SPS.
 
-    python scripts/bench_learner.py                      # the table in docs/performance.md
-    python scripts/bench_learner.py --threads 2 --batches 256
+    python -m experiments.learner_bench                      # the table in docs/performance.md
+    python -m experiments.learner_bench --threads 2 --batches 256
 
 1. Updates/s: DDPG, TD3, SAC(c), SAC(a) (ours) and SB3's SAC (automatic entropy) and TD3 with the
    paper's [64, 32] networks for actor and critics, on the same observation/action sizes and batch
@@ -24,14 +24,11 @@ import platform
 import statistics
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-from algorithms import DDPG, SAC, TD3, DDPGConfig, EnvSpec, SACConfig, TD3Config  # noqa: E402
+from algorithms import DDPG, SAC, TD3, DDPGConfig, EnvSpec, SACConfig, TD3Config
 
 BUFFER_ROWS = 20_000
 
