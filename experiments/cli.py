@@ -309,7 +309,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         summary = compare.compare(
             specs, staging, config_path=args.config, overrides=args.sets, episodes=args.episodes,
             steps=args.steps, seed=args.seed, reference=_reference(args.reference),
-            reps=args.bootstrap_reps, record=1, title=args.title, progress=_info, final_dir=out,
+            reps=args.bootstrap_reps, record=1, title=args.title, progress=_info, final_dir=out, announce_protocol=True,
         )
     summary.pop("_results")
     print(reporting.summary_tables(summary))

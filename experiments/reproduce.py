@@ -251,7 +251,7 @@ def reproduce(
         groups = {k: v for k, v in groups.items() if v}
         figs["training"] = plots.training_curves(curves, figures / "fig2_3_training_curves", *windows, groups=groups)
     figs["trajectories"] = plots.trajectories(
-        {f"{r.name}: error {r.errors[0, -1]:.2f} m at step 200": r.trajectories for r in res15[:3]}, figures / "fig4_trajectories"
+        {f"{r.name}: error {r.errors[0, -1]:.2f} m at step 200": r.trajectories for r in res15[:4]}, figures / "fig4_trajectories"
     )
     figs["loop_radius"] = plots.loop_radius(study, figures / "fig5_loop_radius")
     by_name15 = {r.name: r for r in res15}
@@ -262,10 +262,10 @@ def reproduce(
             f"{SHIPPED[2].name} at 200 m": by_name200[SHIPPED[2].name].trajectories,
             "predefined at 200 m": by_name200["predefined"].trajectories,
         },
-        figures / "fig6_depth_trajectories",
+        figures / "fig6_depth_trajectories", share_axes=True,
     )
     figs["errors_15m"] = plots.error_per_step(
-        {r.name: r.errors for r in res15 if r.name != "reference-orbit"}, figures / "fig7_error_per_step",
+        {r.name: r.errors for r in res15}, figures / "fig7_error_per_step",
         title=f"Test 2b, 15 m depth: {episodes} paired episodes",
     )
     figs["errors_200m"] = plots.error_per_step({r.name: r.errors for r in res200}, figures / "fig7b_error_per_step_200m", title=f"200 m depth: {episodes} paired episodes")
@@ -421,7 +421,7 @@ def render_report(report: dict, out: Path, labels: dict, study: Any) -> str:
     ]
     lines += [f"- {item}" for item in NOT_TESTED]
     lines += ["", "## Test 2b, 15 m depth (Fig. 7)", "", reporting.summary_tables(report["test2b_15m"])]
-    lines.append(reporting.figure_links(report["figures"]["errors_15m"], out, "Error per step, learned policies against the predefined path (Fig. 7)"))
+    lines.append(reporting.figure_links(report["figures"]["errors_15m"], out, "Error per step, learned policies against the predefined path and the public code's controller (reference-orbit) (Fig. 7)"))
     lines.append(reporting.figure_links(report["figures"]["trajectories"], out, "Episode 0 of each policy: tracker (blue dots), estimates (red squares), target (star) (Fig. 4)"))
     lines += ["## 200 m depth (section V-C)", "", reporting.summary_tables(report["depth_200m"])]
     lines.append(reporting.figure_links(report["figures"]["errors_200m"], out, "Error per step at 200 m depth"))

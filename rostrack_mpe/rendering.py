@@ -3,20 +3,27 @@
 ``TrackingRenderer`` is what ``TrackingParallelEnv`` uses for ``render_mode="rgb_array"`` and
 ``"human"``. It draws row 0 of a ``TrackingWorld``:
 
-- a fixed camera: the square ``[-h, h]^2`` km around ``view_centre_km``, with
-  ``h = VIEW_HALF_WIDTH_KM`` (2 km) by default. Trackers start in ``[-1, 1]^2`` km and the episode
-  ends once a tracker is ``d_max`` = 1.5 km from its target, so the default view holds every
-  start and most of an episode; anything that leaves the view is pinned to its edge as a hollow
-  marker;
+- a camera (``view``): ``"fixed"`` (the default, what the env uses) is the square ``[-h, h]^2`` km
+  around ``view_centre_km``, with ``h = VIEW_HALF_WIDTH_KM`` (2 km) by default. Trackers start in
+  ``[-1, 1]^2`` km and the episode ends once a tracker is ``d_max`` = 1.5 km from its target, so
+  the default view holds every start and most of an episode. ``"follow"`` fits every frame to
+  the trackers' last ``FOLLOW_TRAIL_STEPS`` positions and the targets, with a margin
+  (``FOLLOW_MARGIN``), never closer than ``FOLLOW_MIN_HALF_WIDTH_KM`` and in steps of a quarter
+  octave, so a 110 m loop fills most of the frame instead of 14 pixels of a 4 km view. Anything
+  that leaves the view is pinned to its edge as a hollow marker;
 - a grid, the initial area (``init_area_km``) as a faint square, and a scale bar in metres with
   its label (bottom left);
-- per tracker (one colour each, ``TRACKER_COLOURS``): a fading trail of the episode, a triangle
-  pointing along its heading, and faint circles of the planar ranges it measured this step;
+- per tracker (one colour each, ``TRACKER_COLOURS``): a fading trail of the episode, a ring where
+  it started, a triangle pointing along its heading, and faint circles of the planar ranges it
+  measured this step;
 - per target (one colour each, ``TARGET_COLOURS``): the true position as a filled disc (and its
   path if it moves) and, once the estimator has one, the estimate as a cross in a darker shade
   joined to the truth by a thin line, its 95% covariance ellipse (``ELLIPSE_SIGMAS``) and, for a
   particle filter, up to ``MAX_DRAWN_PARTICLES`` of its particles as dots;
-- the step count and the estimation error of each target (top left).
+- the step count (of ``total_steps``, default the env's ``max_cycles``) and the estimation
+  error of each target to 0.1 m (top left, ``status_lines``);
+- a legend (top right, ``show_legend``): the marker shapes of vehicle, target, estimate and
+  start, drawn in neutral ink since the colours tell the trackers and targets apart.
 
 A frame is a pure function of the recorded trail and the world's current state: no randomness,
 no clock, so the same seed and actions give the same frames. ``rgb_array`` is headless: it draws on
@@ -46,6 +53,11 @@ VIEW_HALF_WIDTH_KM = 2.0  # default camera: [-2, 2]^2 km, holds d_max = 1.5 km a
 VIEW_CENTRE_KM = (0.0, 0.0)
 TRAIL_LENGTH = 1000  # default number of recorded positions kept per tracker (episodes are 200 steps)
 HUMAN_FPS = 10.0  # frame-rate cap of the human window (the env's metadata["render_fps"])
+VIEWS = ("fixed", "follow")
+FOLLOW_TRAIL_STEPS = 30  # the follow camera fits this many recent tracker positions (a 110 m loop is ~23 steps)
+FOLLOW_MARGIN = 0.35  # ... plus this fraction of their half-extent on every side
+FOLLOW_MIN_HALF_WIDTH_KM = 0.1  # ... never closer than a 200 m wide view
+LEGEND_MIN_SIZE_PX = 160  # smaller frames have no room for the legend
 
 BACKGROUND = (236, 243, 250)
 GRID = (214, 225, 238)
@@ -53,6 +65,8 @@ AXES = (196, 210, 228)
 INIT_AREA = (170, 188, 212)
 TEXT = (35, 38, 48)
 OUTLINE = (35, 38, 48)
+LEGEND_INK = (70, 74, 86)  # the legend's markers: shapes, not colours (those tell entities apart)
+LEGEND_PANEL = (250, 252, 255)
 # One colour per tracker / target (cycled beyond eight); no colour is in both lists.
 TRACKER_COLOURS = (
     (31, 119, 180),
@@ -131,9 +145,13 @@ def _snapshot(world: Any) -> _Snapshot:
 class TrackingRenderer:
     """Draws row 0 of a ``TrackingWorld``; ``record`` after every reset and step, ``render`` on demand.
 
-    ``view_half_width_km`` and ``view_centre_km`` fix the camera (``[c - h, c + h]^2`` km);
-    ``trail_length`` caps the positions kept per tracker; ``human_fps`` caps the window's frame
-    rate (``None``: no cap; never applied with SDL's dummy video driver, where nobody watches).
+    ``view="fixed"``: ``view_half_width_km`` and ``view_centre_km`` fix the camera
+    (``[c - h, c + h]^2`` km); ``view="follow"``: every frame is fitted to the action (see the
+    module docstring) and those two are unused. ``trail_length`` caps the positions kept per
+    tracker; ``human_fps`` caps the window's frame rate (``None``: no cap; never applied with SDL's
+    dummy video driver, where nobody watches); ``total_steps`` is the step counter's denominator
+    (default ``config.max_cycles``; a video of fewer steps passes its own); ``show_legend`` draws
+    the legend (frames under ``LEGEND_MIN_SIZE_PX`` never have one).
     """
 
     def __init__(
@@ -145,6 +163,9 @@ class TrackingRenderer:
         trail_length: int = TRAIL_LENGTH,
         human_fps: float | None = HUMAN_FPS,
         show_ranges: bool = True,
+        view: str = "fixed",
+        total_steps: int | None = None,
+        show_legend: bool = True,
     ):
         if render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode={render_mode!r} is invalid; allowed: {', '.join(RENDER_MODES)}")
@@ -153,12 +174,18 @@ class TrackingRenderer:
             raise ValueError(f"view_half_width_km={view_half_width_km!r} is invalid; allowed: a number > 0")
         if isinstance(trail_length, bool) or not isinstance(trail_length, int) or trail_length < 1:
             raise ValueError(f"trail_length={trail_length!r} is invalid; allowed: an integer >= 1")
+        if view not in VIEWS:
+            raise ValueError(f"view={view!r} is invalid; allowed: {', '.join(VIEWS)}")
+        if total_steps is not None and (isinstance(total_steps, bool) or not isinstance(total_steps, int) or total_steps < 1):
+            raise ValueError(f"total_steps={total_steps!r} is invalid; allowed: an integer >= 1 or None")
         self.config = config
         self.render_mode = render_mode
         self.size = config.render_size_px
         self.view_half_width_km = float(view_half_width_km)
         self.view_centre_km = (float(view_centre_km[0]), float(view_centre_km[1]))
-        self.scale_px_per_km = self.size / (2.0 * self.view_half_width_km)
+        self.view = view
+        self.total_steps = total_steps
+        self.show_legend = bool(show_legend)
         self.human_fps = human_fps
         self.show_ranges = show_ranges
         self._trail: deque[np.ndarray] = deque(maxlen=trail_length)
@@ -173,8 +200,10 @@ class TrackingRenderer:
         self._glyph_px = max(1, int(round(2.0 * unit)))
         self._text_cache: dict[str, pygame.Surface] = {}
         self._canvas = pygame.Surface((self.size, self.size))
-        self.scale_bar_m = self._scale_bar_length_m()
-        self._background = self._draw_background()
+        self._camera: tuple[float, float, float] | None = None  # (centre x, centre y, half width) km
+        self._set_camera(self.view_centre_km, self.view_half_width_km)
+        self._legend: pygame.Surface | None = None
+        self.drawn_legend = False  # whether the last frame has the legend
         self._window: pygame.Surface | None = None
         self._clock: pygame.time.Clock | None = None
 
@@ -188,6 +217,9 @@ class TrackingRenderer:
             "trail_length": self._trail.maxlen,
             "human_fps": self.human_fps,
             "show_ranges": self.show_ranges,
+            "view": self.view,
+            "total_steps": self.total_steps,
+            "show_legend": self.show_legend,
             "trail": list(self._trail),
             "target_trail": list(self._target_trail),
             "last": self._last,
@@ -197,7 +229,8 @@ class TrackingRenderer:
         self.__init__(
             state["config"], state["render_mode"], view_half_width_km=state["view_half_width_km"],
             view_centre_km=state["view_centre_km"], trail_length=state["trail_length"],
-            human_fps=state["human_fps"], show_ranges=state["show_ranges"],
+            human_fps=state["human_fps"], show_ranges=state["show_ranges"], view=state.get("view", "fixed"),
+            total_steps=state.get("total_steps"), show_legend=state.get("show_legend", True),
         )  # fmt: skip
         self._trail.extend(state["trail"])
         self._target_trail.extend(state["target_trail"])
@@ -241,10 +274,11 @@ class TrackingRenderer:
 
     # --- helpers the tests (and users annotating frames) may use
     def to_pixels(self, points_km: np.ndarray) -> np.ndarray:
-        """World km [..., 2] to pixel (column, row) floats [..., 2]; y points up in the picture."""
+        """World km [..., 2] to pixel (column, row) floats [..., 2] in the current camera (the last
+        drawn frame's, for ``view="follow"``); y points up in the picture."""
         p = np.asarray(points_km, dtype=np.float64)
-        cx, cy = self.view_centre_km
-        h, k = self.view_half_width_km, self.scale_px_per_km
+        cx, cy, h = self._camera
+        k = self.scale_px_per_km
         out = np.empty(p.shape)
         out[..., 0] = (p[..., 0] - cx + h) * k
         out[..., 1] = (cy + h - p[..., 1]) * k
@@ -260,10 +294,49 @@ class TrackingRenderer:
         """Positions currently in the trail."""
         return len(self._trail)
 
+    @property
+    def camera_km(self) -> tuple[float, float, float]:
+        """The current camera: centre x, centre y and half width, km."""
+        return self._camera
+
+    def status_lines(self, snap: _Snapshot | None = None) -> list[str]:
+        """The text drawn top left: the step count and each target's estimation error to 0.1 m."""
+        snap = self._last if snap is None else snap
+        if snap is None:
+            return []
+        total = self.config.max_cycles if self.total_steps is None else self.total_steps
+        errors = np.hypot(*(snap.estimate - snap.target_pos).T) * 1000.0
+        parts = [format_error_m(e) if known else "-" for e, known in zip(errors, snap.has_estimate)]
+        return [f"step {snap.step_count}/{total}", "error " + ", ".join(parts)]
+
+    # --- the camera
+    def _set_camera(self, centre_km: tuple[float, float], half_width_km: float) -> None:
+        camera = (float(centre_km[0]), float(centre_km[1]), float(half_width_km))
+        if camera == self._camera:
+            return
+        self._camera = camera
+        self.scale_px_per_km = self.size / (2.0 * camera[2])
+        self.scale_bar_m = self._scale_bar_length_m()
+        self._background = self._draw_background()
+
+    def _follow_camera(self, trail: list[np.ndarray], targets: list[np.ndarray]) -> tuple[tuple[float, float], float]:
+        """Centre and half width that hold the recent trail and the targets with a margin."""
+        points = np.concatenate(
+            [np.concatenate(trail[-FOLLOW_TRAIL_STEPS:]), np.concatenate(targets[-FOLLOW_TRAIL_STEPS:])]
+        )
+        points = points[np.isfinite(points).all(axis=1)]
+        if not len(points):
+            return self.view_centre_km, self.view_half_width_km
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        half = max(0.5 * float(np.max(hi - lo)) * (1.0 + FOLLOW_MARGIN), FOLLOW_MIN_HALF_WIDTH_KM)
+        half = FOLLOW_MIN_HALF_WIDTH_KM * 2.0 ** (math.ceil(4.0 * math.log2(half / FOLLOW_MIN_HALF_WIDTH_KM) - 1e-9) / 4.0)
+        centre = 0.5 * (lo + hi)
+        return (float(centre[0]), float(centre[1])), min(half, 1.0e4)
+
     # --- drawing
     def _scale_bar_length_m(self) -> int:
         """The longest nice length that fits in a fifth of the view."""
-        limit_m = 0.2 * 2.0 * self.view_half_width_km * 1000.0
+        limit_m = 0.2 * 2.0 * self._camera[2] * 1000.0
         fitting = [length for length in _NICE_LENGTHS_M if length <= limit_m]
         return fitting[-1] if fitting else _NICE_LENGTHS_M[0]
 
@@ -273,8 +346,7 @@ class TrackingRenderer:
         bg.fill(BACKGROUND)
         # Grid at the scale bar's spacing, axes through the origin.
         spacing_km = self.scale_bar_m / 1000.0
-        cx, cy = self.view_centre_km
-        h = self.view_half_width_km
+        cx, cy, h = self._camera
         if spacing_km * k >= 8:
             first_x = math.ceil((cx - h) / spacing_km)
             last_x = math.floor((cx + h) / spacing_km)
@@ -306,13 +378,15 @@ class TrackingRenderer:
 
     def _draw(self, snap: _Snapshot) -> None:
         canvas = self._canvas
-        canvas.blit(self._background, (0, 0))
         trail = list(self._trail)
         if not trail or not np.array_equal(trail[-1], snap.tracker_pos):
             trail.append(snap.tracker_pos)
         targets = list(self._target_trail)
         if not targets or not np.array_equal(targets[-1], snap.target_pos):
             targets.append(snap.target_pos)
+        if self.view == "follow":
+            self._set_camera(*self._follow_camera(trail, targets))
+        canvas.blit(self._background, (0, 0))
         n, m = snap.tracker_pos.shape[0], snap.target_pos.shape[0]
         tracker_px = self.to_pixels(snap.tracker_pos)
         target_px = self.to_pixels(snap.target_pos)
@@ -367,6 +441,14 @@ class TrackingRenderer:
             pygame.draw.line(canvas, colour, (ex - c, ey - c), (ex + c, ey + c), self._line_px)
             pygame.draw.line(canvas, colour, (ex - c, ey + c), (ex + c, ey - c), self._line_px)
 
+        # Where each tracker started: a ring in its colour.
+        start_px = self.to_pixels(trail[0])
+        ring = max(3, int(round(0.6 * self._marker_px)))
+        for i in range(n):
+            x, y = start_px[i]
+            if self._inside(x, y):
+                pygame.draw.circle(canvas, tracker_colour(i), (x, y), ring, self._line_px)
+
         # Trackers: triangles along the heading (y is flipped on screen).
         length = self._marker_px
         for i in range(n):
@@ -393,13 +475,45 @@ class TrackingRenderer:
             else:
                 self._edge_marker(x, y, target_colour(j))
 
-        # Step count and estimation errors, top left.
+        # Step count and estimation errors, top left; the legend, top right.
         margin = max(4, self.size // 80)
-        line = self._text(f"step {snap.step_count}/{self.config.max_cycles}")
-        canvas.blit(line, (margin, margin))
-        errors = np.hypot(*(snap.estimate - snap.target_pos).T) * 1000.0
-        parts = [f"{e:.0f} m" if known else "-" for e, known in zip(errors, snap.has_estimate)]
-        canvas.blit(self._text("error " + ", ".join(parts)), (margin, margin + line.get_height() + 2))
+        y = margin
+        for text in self.status_lines(snap):
+            line = self._text(text)
+            canvas.blit(line, (margin, y))
+            y += line.get_height() + 2
+        self.drawn_legend = self.show_legend and self.size >= LEGEND_MIN_SIZE_PX
+        if self.drawn_legend:
+            if self._legend is None:
+                self._legend = self._draw_legend()
+            canvas.blit(self._legend, (self.size - margin - self._legend.get_width(), margin))
+
+    def _draw_legend(self) -> pygame.Surface:
+        """Vehicle (triangle), target (disc), estimate (cross), start (ring), on a light panel."""
+        labels = [self._text(t) for t in ("vehicle", "target", "estimate", "start")]
+        row = max(max(lab.get_height() for lab in labels), int(2 * self._marker_px)) + 2
+        icon = int(2 * self._marker_px) + 4
+        pad = max(3, self.size // 120)
+        width = pad * 3 + icon + max(lab.get_width() for lab in labels)
+        height = pad * 2 + row * len(labels)
+        panel = pygame.Surface((width, height))
+        panel.fill(LEGEND_PANEL)
+        pygame.draw.rect(panel, AXES, panel.get_rect(), 1)
+        ink, length, c = LEGEND_INK, self._marker_px, self._cross_px
+        for k, label in enumerate(labels):
+            cx, cy = pad + icon / 2, pad + row * k + row / 2
+            if k == 0:  # vehicle: the tracker's triangle, pointing right
+                pts = [(cx + length * 0.8, cy), (cx - 0.6 * length, cy - 0.45 * length), (cx - 0.6 * length, cy + 0.45 * length)]
+                pygame.draw.polygon(panel, ink, pts)
+            elif k == 1:  # target: the disc
+                pygame.draw.circle(panel, ink, (cx, cy), self._target_radius)
+            elif k == 2:  # estimate: the cross
+                pygame.draw.line(panel, ink, (cx - c, cy - c), (cx + c, cy + c), self._line_px)
+                pygame.draw.line(panel, ink, (cx - c, cy + c), (cx + c, cy - c), self._line_px)
+            else:  # start: the ring
+                pygame.draw.circle(panel, ink, (cx, cy), max(3, int(round(0.6 * length))), self._line_px)
+            panel.blit(label, (pad * 2 + icon, pad + row * k + (row - label.get_height()) / 2))
+        return panel
 
     def _ellipse_px(self, centre_km: np.ndarray, cov_km2: np.ndarray) -> np.ndarray | None:
         """Pixel outline of the ELLIPSE_SIGMAS contour of ``cov_km2`` around ``centre_km``, or None
@@ -453,6 +567,11 @@ def _format_metres(metres: float) -> str:
     return f"{metres:.0f} m"
 
 
+def format_error_m(metres: float) -> str:
+    """An estimation error to 0.1 m: 0.17 -> "0.2 m", 1234.56 -> "1234.6 m"."""
+    return f"{metres:.1f} m" if math.isfinite(metres) else "- m"
+
+
 def _load_font(size: int) -> Any:
     """pygame's default font (initialises only ``pygame.font``), or None if fonts are unavailable."""
     try:
@@ -471,7 +590,9 @@ _GLYPHS = {
     ".": "000000000000010", ",": "000000000010100", "/": "001001010100100", "(": "010100100100010",
     ")": "010001001001010", "m": "000000111111101", "k": "100101110101101", "s": "000011010001110",
     "t": "010111010010011", "e": "000111111100011", "p": "000111101111100", "r": "000110101100100",
-    "o": "000111101101111",
+    "o": "000111101101111", "a": "000011101101011", "c": "000011100100011", "g": "011101011001110",
+    "h": "100100111101101", "i": "010000010010010", "l": "010010010010011", "n": "000000110101101",
+    "v": "000000101101010", "d": "001001011101011",
 }
 
 

@@ -103,6 +103,47 @@ def test_compare_writes_report_and_figures(tmp_path):
     assert (tmp_path / "figs" / "fig7.png").is_file() and (tmp_path / "figs" / "fig7.svg").is_file()
 
 
+def test_compare_failure_leaves_nothing_that_blocks_the_retry(tmp_path):
+    """A compare that fails midway (a corrupt checkpoint) removes its half-written report; the retry
+    into the same --out then succeeds without --overwrite, and a failed --overwrite keeps the old report."""
+    bad = tmp_path / "badrun"
+    (bad / "checkpoints").mkdir(parents=True)
+    (bad / "config.toml").write_text((Path(__file__).resolve().parents[1] / "experiments" / "configs" / "quick.toml").read_text())
+    (bad / "checkpoints" / "final.pt").write_bytes(b"this is not a torch file")
+    args = ("--episodes", 2, "--steps", 5, "--bootstrap-reps", 20, "--out", "cmp")
+    def fails(proc):  # progress lines, then the one-line error
+        assert proc.returncode != 0 and "Traceback" not in proc.stderr, proc.stderr
+        last = proc.stderr.strip().splitlines()[-1]
+        assert last.startswith("rostrack") and "error:" in last and "corrupt" in last, proc.stderr
+
+    fails(rostrack("compare", "predefined", bad, *args, cwd=tmp_path))
+    assert not (tmp_path / "cmp").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["badrun"]  # no staging folder left behind
+    assert_ok(rostrack("compare", "predefined", *args, cwd=tmp_path))
+    report = (tmp_path / "cmp" / "report.md").read_text()
+    summary = json.loads((tmp_path / "cmp" / "summary.json").read_text())
+    assert all(Path(f).parent == Path("cmp") for f in summary["files"]["error_per_step"])  # the final folder, not the staging one
+    fails(rostrack("compare", "predefined", bad, *args, "--overwrite", cwd=tmp_path))
+    assert (tmp_path / "cmp" / "report.md").read_text() == report
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["badrun", "cmp"]
+
+
+def test_compare_names_and_protocol_source(tmp_path):
+    proc = rostrack("compare", "predefined", "orbit=reference-orbit", "--steps", 6, "--bootstrap-reps", 20, "--out", "cmp", cwd=tmp_path)
+    assert_ok(proc)
+    summary = json.loads((tmp_path / "cmp" / "summary.json").read_text())
+    assert list(summary["policies"]) == ["predefined", "orbit"]
+    assert (tmp_path / "cmp" / "errors_orbit.npy").is_file()
+    assert summary["protocol"]["episodes"] == {"value": 100, "from": "[eval] episodes"}
+    assert summary["protocol"]["steps"] == {"value": 6, "from": "--steps"}
+    assert "test2b" in summary["protocol"]["from"]
+    assert "protocol: 100 episodes x 6 steps" in proc.stderr
+    assert "Protocol: 100 episodes ([eval] episodes) x 6 steps (--steps)" in (tmp_path / "cmp" / "report.md").read_text()
+    assert_user_error(rostrack("compare", "predefined", "predefined", "--out", "x", cwd=tmp_path), "unique", "NAME=PATH")
+    assert_user_error(rostrack("compare", "bad name=predefined", "--out", "x", cwd=tmp_path), "NAME=PATH")
+    assert not (tmp_path / "x").exists()
+
+
 def test_render_gif(tmp_path):
     import imageio.v3 as iio
 
@@ -154,6 +195,44 @@ def test_trained_policy_evaluate_compare_render(trained):
     proc = rostrack("plot", "training", run, "--out", "curves", cwd=cwd)
     assert_ok(proc)
     assert (cwd / "curves.png").is_file()
+
+
+def test_compare_two_checkpoints_of_one_run(trained, tmp_path):
+    """Two checkpoints of one run (and two `bench learn`-style snapshots beside one config.toml) are
+    named RUN-STEM; NAME=PATH names one; the protocol comes from the first learned policy's config,
+    which the output says, and another learned policy whose config disagrees is named."""
+    _, run = trained
+    final = run / "checkpoints" / "final.pt"
+    early = sorted((run / "checkpoints").glob("checkpoint_*.pt"))[0]
+    proc = rostrack("compare", final, early, "--steps", 8, "--bootstrap-reps", 20, "--reference", "none", "--out", "cmp", cwd=tmp_path)
+    assert_ok(proc)
+    summary = json.loads((tmp_path / "cmp" / "summary.json").read_text())
+    assert list(summary["policies"]) == ["quick-final", f"quick-{early.stem}"]
+    assert summary["protocol"]["episodes"] == {"value": 4, "from": "[eval] episodes"}  # TINY_TRAIN's eval.episodes
+    assert "first learned policy `quick-final`" in summary["protocol"]["from"] and str(run / "config.toml") in summary["protocol"]["from"]
+    assert "[eval] from the training config of the first learned policy" in proc.stderr
+    # snapshots beside one config.toml, as `bench learn --save-dir` writes them; one named on the command line
+    snaps = tmp_path / "snaps"
+    snaps.mkdir()
+    config = (run / "config.toml").read_text()
+    (snaps / "config.toml").write_text(config)
+    for stem in ("sac-1min", "sac-2min"):
+        (snaps / f"{stem}.pt").write_bytes(final.read_bytes())
+    proc = rostrack("compare", snaps / "sac-1min.pt", snaps / "sac-2min.pt", f"early={early}", "--steps", 6, "--bootstrap-reps", 20, "--out", "snap", cwd=tmp_path)
+    assert_ok(proc)
+    summary = json.loads((tmp_path / "snap" / "summary.json").read_text())
+    assert list(summary["policies"]) == ["quick-sac-1min", "quick-sac-2min", "early", "predefined"]
+    # another learned policy whose [eval] would have chosen another protocol is named
+    other = tmp_path / "other"
+    (other / "checkpoints").mkdir(parents=True)
+    head, sep, tail = config.partition("[eval]")
+    assert sep and "episodes = 4" in tail
+    (other / "config.toml").write_text(head + sep + tail.replace("episodes = 4", "episodes = 3", 1))
+    (other / "checkpoints" / "final.pt").write_bytes(final.read_bytes())
+    proc = rostrack("compare", final, f"other={other}", "--steps", 6, "--bootstrap-reps", 20, "--out", "notes", cwd=tmp_path)
+    assert_ok(proc)
+    assert "`other`'s own config" in proc.stderr and "3 episodes x" in proc.stderr
+    assert "`other`'s own config" in (tmp_path / "notes" / "report.md").read_text()
 
 
 def test_train_refuses_existing_run_folder(trained):

@@ -286,3 +286,166 @@ def test_filter_estimate_is_drawn_with_its_ellipse():
     on_outline = sum(_colour_near(frame, point, light, radius=1) for point in outline[::6])
     assert on_outline >= len(outline[::6]) // 2
     env.close()
+
+
+# --------------------------------------------------------------------------- legend, camera, labels
+def _legend_box(renderer):
+    """The top-right corner where the legend sits: [rows, cols] slices."""
+    size = renderer.size
+    return slice(0, size // 3), slice(size - size // 3, size)
+
+
+@pytest.mark.parametrize("font", ["ttf", "bitmap"])
+def test_legend_is_drawn_top_right(font, monkeypatch):
+    if font == "bitmap":
+        monkeypatch.setattr(rendering, "_load_font", lambda size: None)
+    env = tracking_v0.parallel_env()
+    env.reset(seed=1)
+    on = TrackingRenderer(env.config, "rgb_array")
+    off = TrackingRenderer(env.config, "rgb_array", show_legend=False)
+    for r in (on, off):
+        r.record(env.world)
+    with_legend, without = on.render(), off.render()
+    assert on.drawn_legend and not off.drawn_legend
+    rows, cols = _legend_box(on)
+    # the legend's markers are in LEGEND_INK, its panel in LEGEND_PANEL; neither is anywhere else
+    assert _colour_count(with_legend[rows, cols], rendering.LEGEND_INK) > 40
+    assert _colour_count(with_legend[rows, cols], rendering.LEGEND_PANEL) > 1000
+    assert _colour_count(with_legend[rows, cols], rendering.TEXT) > 40  # its four labels
+    assert _colour_count(without, rendering.LEGEND_INK) == 0 and _colour_count(without, rendering.LEGEND_PANEL) == 0
+    changed = np.any(with_legend != without, axis=-1)
+    assert changed[rows, cols].sum() == changed.sum()  # nothing else differs
+    small = TrackingRenderer(env.config.replace(render_size_px=96), "rgb_array")
+    small.record(env.world)
+    small.render()
+    assert not small.drawn_legend  # no room in a thumbnail
+    env.close()
+
+
+def test_error_is_printed_to_a_tenth_of_a_metre(monkeypatch):
+    assert rendering.format_error_m(0.17) == "0.2 m"
+    assert rendering.format_error_m(0.04) == "0.0 m"
+    assert rendering.format_error_m(1234.56) == "1234.6 m"
+    env = tracking_v0.parallel_env(render_mode="rgb_array", num_targets=2)
+    env.reset(seed=3)
+    est, state = env.world.estimator, env.world.state
+    for _ in range(40):
+        env.step(_circle_actions(env, 1.0))
+        if est.has_estimate[0].all():
+            break
+    assert est.has_estimate[0].all()
+    est.position[0, 0] = state.target_pos[0, 0] + np.array([0.00017, 0.0])  # 0.17 m off
+    est.position[0, 1] = state.target_pos[0, 1] + np.array([0.0, 0.01234])  # 12.34 m off
+    drawn = []
+    renderer = env._renderer
+    original = renderer._text
+    monkeypatch.setattr(renderer, "_text", lambda text: drawn.append(text) or original(text))
+    env.render()
+    assert f"step {state.step_count[0]}/{env.config.max_cycles}" in drawn
+    assert "error 0.2 m, 12.3 m" in drawn
+    env.close()
+
+
+def test_step_counter_counts_to_the_video_length(monkeypatch):
+    from experiments import render
+    from experiments.policies import baseline
+
+    lines = []
+    original = TrackingRenderer.status_lines
+    monkeypatch.setattr(TrackingRenderer, "status_lines", lambda self, snap=None: lines.append(original(self, snap)) or lines[-1])
+    config = TrackingConfig()
+    frames, info = render.episode_frames(baseline("predefined", config), config, seed=0, steps=12)
+    assert len(frames) == 13 and info["steps"] == 12
+    assert lines[0][0] == "step 0/12" and lines[-1][0] == "step 12/12"
+    renderer = TrackingRenderer(config, "rgb_array", total_steps=7)
+    env = tracking_v0.parallel_env(config=config)
+    env.reset(seed=0)
+    renderer.record(env.world)
+    assert renderer.status_lines()[0] == "step 0/7"
+    with pytest.raises(ValueError, match="total_steps"):
+        TrackingRenderer(config, "rgb_array", total_steps=0)
+
+
+def _circle_episode(renderer, steps=120, seed=1):
+    """The predefined path (a loop round the estimate) for ``steps``, recorded by ``renderer``."""
+    from experiments.policies import baseline
+
+    env = tracking_v0.parallel_env(config=renderer.config)
+    obs, _ = env.reset(seed=seed)
+    policy = baseline("predefined", env.config)
+    renderer.record(env.world)
+    for _ in range(steps):
+        batch = np.stack([obs[a] for a in env.agents])[None]
+        action = np.asarray(policy(batch)).reshape(-1, 1)
+        obs, *_ = env.step({a: action[i] for i, a in enumerate(env.agents)})
+        renderer.record(env.world)
+    return env
+
+
+def test_follow_camera_fills_the_frame_with_the_loop():
+    config = TrackingConfig()
+    fixed = TrackingRenderer(config, "rgb_array")
+    follow = TrackingRenderer(config, "rgb_array", view="follow")
+    env = _circle_episode(fixed)
+    for pos in list(fixed._trail):
+        follow._trail.append(pos)
+    follow._target_trail.extend(fixed._target_trail)
+    follow._last = fixed._last
+    frames = {}
+    loop_px = {}
+    last_loop = np.stack(list(fixed._trail)[-20:])[:, 0]  # the last 20 positions: the steady loop, km
+    for name, r in (("fixed", fixed), ("follow", follow)):
+        frames[name] = r.render()
+        px = r.to_pixels(last_loop)
+        loop_px[name] = float(np.max(px.max(axis=0) - px.min(axis=0)))
+    assert loop_px["fixed"] < 40  # the 110 m loop in the 4 km view: a few pixels
+    assert loop_px["follow"] > 0.4 * follow.size  # fills most of the frame
+    # the trackers and targets are inside the frame, and drawn there
+    for point, colour in ((env.world.state.target_pos[0, 0], rendering.target_colour(0)),):
+        xy = follow.to_pixels(point)
+        assert follow._inside(*xy) and _colour_near(frames["follow"], xy, colour)
+    assert follow._inside(*follow.to_pixels(env.world.state.tracker_pos[0, 0]))
+    cx, cy, half = follow.camera_km
+    assert rendering.FOLLOW_MIN_HALF_WIDTH_KM <= half < 0.5
+    assert follow.scale_bar_m < fixed.scale_bar_m
+    env.close()
+
+
+def test_render_zoom_and_view_options():
+    from experiments import render
+    from experiments.policies import baseline
+
+    config = TrackingConfig(render_size_px=128)
+    policy = baseline("predefined", config)
+    _, info = render.episode_frames(policy, config, steps=3, zoom=4.0)
+    assert info["view"] == "fixed 1000 m"
+    _, info = render.episode_frames(policy, config, steps=3, view="fixed")
+    assert info["view"] == "fixed 4000 m"
+    _, info = render.episode_frames(policy, config, steps=3)
+    assert info["view"] == "follow"
+    with pytest.raises(ValueError, match="view"):
+        TrackingRenderer(config, "rgb_array", view="orbit")
+
+
+def test_start_is_marked_with_a_ring():
+    config = TrackingConfig()
+    renderer = TrackingRenderer(config, "rgb_array", show_ranges=False)
+    env = _circle_episode(renderer, steps=15)
+    frame = renderer.render()
+    start = renderer.to_pixels(renderer._trail[0][0])
+    ring = max(3, int(round(0.6 * renderer._marker_px)))
+    on_ring = [start + ring * np.array([np.cos(a), np.sin(a)]) for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
+    assert sum(_colour_near(frame, p, rendering.tracker_colour(0), radius=1) for p in on_ring) >= 6
+    env.close()
+
+
+def test_follow_renderer_pickles_with_its_options():
+    import pickle
+
+    config = TrackingConfig(render_size_px=128)
+    renderer = TrackingRenderer(config, "rgb_array", view="follow", total_steps=30, show_legend=False)
+    env = _circle_episode(renderer, steps=6)
+    twin = pickle.loads(pickle.dumps(renderer))
+    assert (twin.view, twin.total_steps, twin.show_legend) == ("follow", 30, False)
+    np.testing.assert_array_equal(twin.render(), renderer.render())
+    env.close()
