@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from checkpoint_helpers import TINY_LEARNER, assert_tree_equal
 import torch
 
 import algorithms
@@ -18,17 +19,7 @@ from algorithms import checkpoint as ckpt
 
 REPO = Path(__file__).resolve().parents[1]
 ALGOS = [(DDPG, DDPGConfig), (TD3, TD3Config), (SAC, SACConfig.paper_auto)]
-SMALL = {
-    "env_id": "target-match",
-    "seed": 3,
-    "buffer_size": 4096,
-    "batch_size": 32,
-    "random_episodes": 16,
-    "update_every_episodes": 8,
-    "updates_per_round": 4,
-    "log_every_episodes": 40,
-    "checkpoint_every_episodes": 80,
-}
+SMALL = {**TINY_LEARNER, "checkpoint_every_episodes": 80}
 
 
 class Stateless:
@@ -52,23 +43,6 @@ def _env(kind="stateful", num_agents=1):
     return Stateless(env) if kind == "stateless" else env
 
 
-def _assert_tree_equal(a, b, path="state"):
-    if isinstance(a, dict):
-        assert a.keys() == b.keys(), path
-        for key in a:
-            _assert_tree_equal(a[key], b[key], f"{path}/{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            _assert_tree_equal(x, y, f"{path}[{i}]")
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), path
-    elif isinstance(a, np.ndarray):
-        assert np.array_equal(a, b), path
-    else:
-        assert a == b, path
-
-
 def _episodes(path):
     return int(path.stem.split("_")[1])
 
@@ -85,7 +59,7 @@ def test_same_seed_same_parameters_after_updates(cls, make_config):
     a = cls(make_config(**SMALL), _env()).learn(200)
     b = cls(make_config(**SMALL), _env()).learn(200)
     assert a.num_gradient_steps == b.num_gradient_steps > 40
-    _assert_tree_equal(_full_state(a), _full_state(b))
+    assert_tree_equal(_full_state(a), _full_state(b))
     c = cls(make_config(**{**SMALL, "seed": 4}), _env()).learn(200)
     assert not torch.equal(a.actor.flat.data, c.actor.flat.data)
 
@@ -122,7 +96,7 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, cls, make_config,
 
     resumed = cls(config, _env(env_kind)).learn(240, log_dir=tmp_path / "run", checkpoint_dir=tmp_path / "ckpt", resume=True)
     assert resumed.num_gradient_steps == reference.num_gradient_steps
-    _assert_tree_equal(_full_state(resumed), _full_state(reference))
+    assert_tree_equal(_full_state(resumed), _full_state(reference))
 
     # the logged curve continues too (rows after the checkpoint were dropped and re-logged)
     def rows(directory):
@@ -138,7 +112,7 @@ def test_load_then_learn_continues_like_resume(tmp_path):
     reference = SAC(config, _env()).learn(160)
     first = SAC(config, _env()).learn(80, checkpoint_dir=tmp_path)
     continued = SAC.load(tmp_path, env=_env()).learn(160)
-    _assert_tree_equal(_full_state(continued), _full_state(reference))
+    assert_tree_equal(_full_state(continued), _full_state(reference))
     assert 80 <= first.num_episodes < 88
 
 
@@ -167,7 +141,7 @@ def test_sigkill_at_an_arbitrary_moment_resumes_from_the_last_checkpoint(tmp_pat
     total = resumed.num_episodes + 80
     resumed.learn(total)
     reference = SAC(SACConfig(**config), _env()).learn(total)
-    _assert_tree_equal(_full_state(resumed), _full_state(reference))
+    assert_tree_equal(_full_state(resumed), _full_state(reference))
 
 
 def test_resume_rejects_a_different_config(tmp_path):
@@ -305,5 +279,5 @@ def test_resume_on_the_tracking_env(tmp_path, residual):
     with pytest.raises(Interrupt):
         SAC(config, env()).learn(240, kill, checkpoint_dir=tmp_path)
     resumed = SAC(config, env()).learn(240, checkpoint_dir=tmp_path, resume=True)
-    _assert_tree_equal(_full_state(resumed), _full_state(reference))
+    assert_tree_equal(_full_state(resumed), _full_state(reference))
     assert np.isfinite(resumed.stats.error_window.mean())

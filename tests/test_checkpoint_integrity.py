@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from checkpoint_helpers import TINY_LEARNER
 import torch
 
 import algorithms
@@ -20,18 +21,7 @@ from experiments.errors import UserError
 from experiments.policies import SHIPPED_DIR, LearnedPolicy, resolve_policy
 from rostrack_mpe.residual import ResidualVectorEnv
 
-SMALL = {
-    "env_id": "target-match",
-    "seed": 3,
-    "buffer_size": 4096,
-    "batch_size": 32,
-    "random_episodes": 16,
-    "update_every_episodes": 8,
-    "updates_per_round": 4,
-    "log_every_episodes": 40,
-    "checkpoint_every_episodes": 40,
-    "keep_checkpoints": 2,
-}
+SMALL = {**TINY_LEARNER, "checkpoint_every_episodes": 40, "keep_checkpoints": 2}
 # a run of the tracking env small enough for seconds: depth 200 m, residual actions on the predefined path
 TINY_RUN = [
     "run.episodes=16", "run.log_every=8", "run.checkpoint_every=8", "run.num_envs=4", "env.max_cycles=20",

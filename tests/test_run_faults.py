@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
+from checkpoint_helpers import assert_tree_equal
 
 from algorithms import checkpoint as ckpt
 from algorithms import read_checkpoint
@@ -72,27 +72,10 @@ def _final_state(run):
     return state
 
 
-def _assert_tree_equal(a, b, path="state"):
-    if isinstance(a, dict):
-        assert a.keys() == b.keys(), path
-        for key in a:
-            _assert_tree_equal(a[key], b[key], f"{path}/{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            _assert_tree_equal(x, y, f"{path}[{i}]")
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b), path
-    elif isinstance(a, np.ndarray):
-        assert np.array_equal(a, b), path
-    else:
-        assert a == b, path
-
-
 def _assert_same_run(run, reference):
     """Final weights, optimisers, counters, generators and env state, metrics.jsonl (but wall-time
     columns) and eval/periodic.jsonl equal the uninterrupted run's."""
-    _assert_tree_equal(_final_state(run), _final_state(reference))
+    assert_tree_equal(_final_state(run), _final_state(reference))
     assert _rows(run / "metrics.jsonl") == _rows(reference / "metrics.jsonl")
     assert _rows(run / "eval" / "periodic.jsonl") == _rows(reference / "eval" / "periodic.jsonl")
     assert not list((run / "checkpoints").glob(".*.tmp-*")), "temporary files of the killed process are left"
