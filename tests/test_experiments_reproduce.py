@@ -24,13 +24,15 @@ def test_shipped_policy_files(name):
     prov = json.loads((folder / "provenance.json").read_text())
     assert prov["command"].startswith("rostrack train ")
     assert prov["seed"] >= 0 and prov["episodes"] > 0 and prov["wall_s"] > 0
-    assert (folder / "checkpoints" / "final.pt").stat().st_size < 2_000_000  # small: no replay buffer
+    # small: no replay buffer (a particle filter's env state, 16 envs x 3 targets x 2000 particles, is ~2 MB)
+    assert (folder / "checkpoints" / "final.pt").stat().st_size < 8_000_000
     trained = (folder / "TRAINED.md").read_text()
     assert prov["command"] in trained and "wall time" in trained
     if (folder / "checkpoints" / "final.pt").read_bytes().startswith(b"ROSTRACK-CHECKPOINT"):
         from algorithms.base import read_checkpoint
 
         state = read_checkpoint(folder / "checkpoints" / "final.pt")  # digest verified, weights finite
+        assert state["replay_buffer"] is None
         assert state["counters"]["num_episodes"] == prov["episodes"]
         assert state["config"]["env_kwargs"]["target_preset"] == load_config(folder / "config.toml").env.target_preset
 
