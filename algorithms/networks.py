@@ -149,6 +149,16 @@ def numpy_mlp(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.
     return x
 
 
+def squashed_gaussian_action(out: np.ndarray, action_dim: int, rng: np.random.Generator | None) -> np.ndarray:
+    """Actions from a Gaussian actor's raw output ``[..., 2 * action_dim]`` (mean, log-std) in
+    numpy: tanh(mean) without ``rng``, else a sample tanh(mean + std * noise)."""
+    mean = out[..., :action_dim]
+    if rng is None:
+        return np.tanh(mean)
+    log_std = np.clip(out[..., action_dim:], LOG_STD_MIN, LOG_STD_MAX)
+    return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape, dtype=np.float32))
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """Polyak averaging theta' <- (1 - tau) theta' + tau theta (Lillicrap et al.; tau = 0.01, Table I)."""
     with torch.no_grad():
@@ -236,12 +246,7 @@ class SquashedGaussianActor(_Network):
     def act(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """Acting in numpy: without ``rng`` the evaluation action tanh(mean) (the public code uses
         clamp(mean, -1, 1)), with it a sample tanh(mean + std * noise)."""
-        out = numpy_mlp(numpy_layers(self.net), obs)
-        mean = out[..., : self.action_dim]
-        if rng is None:
-            return np.tanh(mean)
-        log_std = np.clip(out[..., self.action_dim :], LOG_STD_MIN, LOG_STD_MAX)
-        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape, dtype=np.float32))
+        return squashed_gaussian_action(numpy_mlp(numpy_layers(self.net), obs), self.action_dim, rng)
 
 
 class QEnsemble(_Network):
@@ -446,12 +451,7 @@ class DeepSetsGaussianActor(_DeepSetsNetwork):
 
     def act(self, obs: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
         """``SquashedGaussianActor.act`` (tanh(mean), or a sample with ``rng``) in numpy."""
-        out = self._numpy_forward(obs)
-        mean = out[..., : self.action_dim]
-        if rng is None:
-            return np.tanh(mean)
-        log_std = np.clip(out[..., self.action_dim :], LOG_STD_MIN, LOG_STD_MAX)
-        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape, dtype=np.float32))
+        return squashed_gaussian_action(self._numpy_forward(obs), self.action_dim, rng)
 
 
 class DeepSetsDeterministicActor(_DeepSetsNetwork):
