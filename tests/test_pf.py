@@ -143,3 +143,32 @@ def test_covariance_shrinks_and_display_samples_surround_the_estimate():
     samples = est.display_samples(0, 100)
     assert samples.shape == (1, 100, 2)
     assert np.linalg.norm(samples[0] - est.position[0, 0], axis=-1).max() < 0.05
+
+
+_CACHE_PROBE = """
+import hashlib, numpy as np
+from rostrack_mpe import tracking_v0
+from rostrack_mpe.policies import PredefinedPath
+venv = tracking_v0.vector_env(num_envs=8, estimator="pf", pf_particles=500, autoreset=False, target_preset="medium")
+policy, digest = PredefinedPath(venv.config), hashlib.sha256()
+obs, _ = venv.reset(seed=3)
+for _ in range(40):
+    obs, _, _, _, infos = venv.step(policy(obs))
+    digest.update(venv.world.estimator.particles.tobytes())
+print(digest.hexdigest())
+"""
+
+
+@pytest.mark.slow
+def test_compiled_and_cached_kernels_give_the_same_bits(tmp_path):
+    """The first process compiles the filter into an empty numba cache, the second loads it: both
+    must fly the same particles (a fastmath flag once made them differ, so results depended on
+    whether the cache was warm)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    runs = [subprocess.run([sys.executable, "-c", _CACHE_PROBE], env=env, capture_output=True, text=True, check=True) for _ in range(2)]
+    assert any((tmp_path / "numba-cache").rglob("*.nbi")), "the first run wrote no cache"
+    assert runs[0].stdout == runs[1].stdout

@@ -78,7 +78,10 @@ COLLAPSE_SIGMAS = 5.0  # no particle within this many range stds of a range's ci
 RESTART_ARC_KM = 0.1  # a lost localised cloud restarts on the arc this long either side of its estimate
 POOL_BITS = 16
 
-_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}  # no nnan/ninf: the checks must stay
+# No nnan/ninf: the checks must stay. No nsz: with it, the kernel compiled in the process and the
+# same kernel loaded from numba's cache gave different bits (measured on 120 steps x 16 envs), so a
+# result depended on whether the cache was warm; without it both agree and the speed is unchanged.
+_FASTMATH = {"arcp", "contract", "afn", "reassoc"}
 _STATE = 5  # x, y, vx, vy, scale
 _MOMENTS = 8  # means of x, y, vx, vy; covariance xx, xy, yy; effective sample size
 _SCRATCH_ROWS = 2 * _STATE + 2  # noise, resampled copies, likelihood exponents, squared residuals
