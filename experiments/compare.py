@@ -41,7 +41,7 @@ POLICY_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.@+-]*")
 
 # Fields that change what the policy faces (not just the reward); a difference is reported.
 PHYSICS_FIELDS = (
-    "num_trackers", "num_targets", "dt_s", "speed_mps", "max_yaw_step_rad", "yaw_noise_std_rad",
+    "num_trackers", "num_targets", "dt_s", "speed_mps", "max_yaw_step_rad", "clip_actions", "yaw_noise_std_rad",
     "max_current_mps", "depth_m", "max_depth_m", "target_motion", "max_target_speed_mps",
     "range_noise", "range_noise_m", "range_bias", "max_range_km", "range_dropout", "ls_window",
     "observation_layout",

@@ -34,7 +34,7 @@ ENV_ID = "rostrack/tracking-v0"  # == rostrack_mpe.ENV_ID; checked in tests (no 
 SECTIONS = ("run", "env", "algo", "eval")
 TOP_LEVEL_KEYS = ("env_id",)
 ALGORITHMS = ("ddpg", "td3", "sac")
-BASELINES = ("predefined", "reference-orbit", "straight", "lead", "assignment", "predefined-truth")
+BASELINES = ("predefined", "reference-orbit", "reference-orbit-clipped", "straight", "lead", "assignment", "predefined-truth")
 DEVICES = ("cpu", "cuda", "auto")
 RESIDUAL_BASES = ("", "predefined")  # "" + rostrack_mpe.residual.RESIDUAL_BASES; checked in tests
 ENV_PRESETS = ("test1", "test2a", "test2b")

@@ -105,10 +105,15 @@ def evaluate_policy(
     ``policy(obs [B, N, obs_dim]) -> actions [B, N, 1]``; if it has ``reset(mask)`` it is called
     with all rows at the start of each batch, and ``bind(venv)`` (if present) before that.
     ``record=True`` keeps the trajectories of all episodes, an int k of the first k episodes.
+    A policy whose ``clip_actions`` attribute is False (the faithful ``ReferenceOrbit``, whose
+    turns exceed |a| = 1 as the public code's do) is flown with ``config.clip_actions = False``;
+    that changes nothing else, so its episodes stay paired with the other policies'.
     """
     from rostrack_mpe import TrackingConfig, tracking_v0
 
     config = config if config is not None else TrackingConfig()
+    if getattr(policy, "clip_actions", True) is False:
+        config = config.replace(clip_actions=False)
     if episodes < 1 or steps < 1:
         raise ValueError("episodes and steps must be >= 1")
     keep = episodes if record is True else int(record)

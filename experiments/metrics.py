@@ -152,13 +152,29 @@ def stratified_bootstrap(
     and returns ``[R]``. With ``paired`` every matrix uses the same run indices (needs equal run
     counts); without, each matrix is resampled independently.
     """
+    return stratified_bootstraps(
+        lambda *mats: np.asarray(statistic(*mats))[:, None], matrices, reps, confidence, seed, paired, chunk
+    )[0]
+
+
+def stratified_bootstraps(
+    statistic: Callable[..., np.ndarray],
+    matrices: Sequence[np.ndarray],
+    reps: int = 2000,
+    confidence: float = 0.95,
+    seed: int | None = 0,
+    paired: bool = True,
+    chunk: int | None = None,
+) -> list[Interval]:
+    """``stratified_bootstrap`` for a statistic returning ``[R, K]``: K intervals from the same
+    resamples (one resampling pass for several statistics of the same matrices)."""
     mats = [_as_matrix(m) for m in matrices]
     tasks = mats[0].shape[1]
     if any(m.shape[1] != tasks for m in mats):
         raise ValueError("all score matrices need the same number of tasks")
     if paired and len({m.shape[0] for m in mats}) > 1:
         raise ValueError("a paired bootstrap needs the same number of runs in every matrix")
-    point = float(np.asarray(statistic(*[m[None] for m in mats]))[0])
+    point = np.asarray(statistic(*[m[None] for m in mats]), dtype=np.float64)[0]
     rng = np.random.default_rng(seed)
     cells = sum(m.shape[0] for m in mats) * tasks
     chunk = chunk or max(1, min(reps, 2_000_000 // max(cells, 1)))
@@ -176,8 +192,8 @@ def stratified_bootstrap(
         done += r
     replicates = np.concatenate(values)
     alpha = (1.0 - confidence) / 2.0
-    low, high = np.percentile(replicates, [100 * alpha, 100 * (1 - alpha)])
-    return Interval(point, float(low), float(high), confidence)
+    low, high = np.percentile(replicates, [100 * alpha, 100 * (1 - alpha)], axis=0)
+    return [Interval(float(v), float(lo), float(hi), confidence) for v, lo, hi in zip(point, low, high)]
 
 
 def iqm_ci(errors: np.ndarray, reps: int = 2000, confidence: float = 0.95, seed: int | None = 0) -> Interval:
@@ -197,8 +213,9 @@ def poi_ci(
 
     Independent by default (as rliable): a paired resample gives the same-episode pairs (i, i)
     twice the weight of the others, which shifts the Mann-Whitney statistic when a_i and b_i are
-    correlated. Computed from per-task pairwise comparison matrices and multinomial resample
-    counts, so a replicate costs one small matrix product per task.
+    correlated. A replicate reweights the runs by their resample counts: per task, with a's
+    values sorted, each b_j is preceded by the summed counts of the a below it (and half those
+    equal to it), so a replicate costs O(runs) per task, not O(n_a n_b).
     """
     a, b = _as_matrix(errors_a), _as_matrix(errors_b)
     if a.shape[1] != b.shape[1]:
@@ -206,10 +223,11 @@ def poi_ci(
     if paired and a.shape[0] != b.shape[0]:
         raise ValueError("a paired bootstrap needs the same number of runs in a and b")
     n_a, n_b, tasks = a.shape[0], b.shape[0], a.shape[1]
-    at, bt = a.T[:, :, None], b.T[:, None, :]  # [tasks, n_a, 1], [tasks, 1, n_b]
-    compare64 = (at < bt) + 0.5 * (at == bt)  # [tasks, n_a, n_b]
-    point = float(compare64.mean(axis=(1, 2)).mean())
-    compare = compare64.astype(np.float32)  # exact: entries are 0, 1/2, 1
+    point = float(poi_matrix(a, b).mean())
+    order = np.argsort(a, axis=0, kind="stable").T  # [tasks, n_a]: a's runs in increasing order per task
+    sorted_a = np.take_along_axis(a, order.T, axis=0).T  # [tasks, n_a]
+    below = np.stack([np.searchsorted(sorted_a[t], b[:, t], side="left") for t in range(tasks)])  # [tasks, n_b]
+    upto = np.stack([np.searchsorted(sorted_a[t], b[:, t], side="right") for t in range(tasks)])
     rng = np.random.default_rng(seed)
     chunk = max(1, min(reps, 4_000_000 // max(tasks * (n_a + n_b), 1)))
     values = []
@@ -218,8 +236,11 @@ def poi_ci(
         r = min(chunk, reps - done)
         counts_a = _resample_counts(rng, n_a, tasks, r)
         counts_b = counts_a if paired else _resample_counts(rng, n_b, tasks, r)
-        weighted = np.matmul(counts_a, compare)  # [tasks, r, n_b]
-        per_task = (weighted * counts_b).sum(axis=-1) / (n_a * n_b)
+        in_order = np.take_along_axis(counts_a, order[:, None, :], axis=2).astype(np.float64)
+        cumulative = np.concatenate((np.zeros((tasks, r, 1)), np.cumsum(in_order, axis=2)), axis=2)  # [tasks, r, n_a + 1]
+        less = np.take_along_axis(cumulative, np.broadcast_to(below[:, None, :], (tasks, r, n_b)), axis=2)
+        equal = np.take_along_axis(cumulative, np.broadcast_to(upto[:, None, :], (tasks, r, n_b)), axis=2) - less
+        per_task = ((less + 0.5 * equal) * counts_b).sum(axis=-1) / (n_a * n_b)
         values.append(per_task.mean(axis=0))
         done += r
     replicates = np.concatenate(values)
@@ -247,3 +268,129 @@ def relative_change_ci(
     return stratified_bootstrap(
         _relative_batched, [errors_a, errors_b], reps=reps, confidence=confidence, seed=seed, paired=paired
     )
+
+
+# --------------------------------------------------------------------------- one comparison, five metrics
+# The two IQM definitions (as changes a / b - 1) and the three probabilities of improvement under
+# which a comparison of two policies is judged; a verdict holds only where all of them agree.
+CHANGE_METRICS = ("pooled IQM", "mean of per-step IQMs")
+POI_METRICS = ("PoI per step", "PoI per episode", "PoI paired")
+COMPARISON_METRICS = CHANGE_METRICS + POI_METRICS
+
+
+def episode_rmse(errors: np.ndarray) -> np.ndarray:
+    """Per-episode RMSE ``[episodes]`` of ``errors [episodes, steps]`` (one window)."""
+    errors = np.asarray(errors, dtype=np.float64)
+    return np.sqrt(np.mean(errors**2, axis=-1))
+
+
+def _changes_batched(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``[R, 2]``: a / b - 1 of the pooled IQM and of the mean of the per-step IQMs."""
+    pooled = _iqm_last2(a) / _iqm_last2(b) - 1.0
+    per_step = stats.trim_mean(a, TRIM, axis=-2).mean(axis=-1) / stats.trim_mean(b, TRIM, axis=-2).mean(axis=-1) - 1.0
+    return np.stack((pooled, per_step), axis=-1)
+
+
+def _trimmed_mean_of_counts(sorted_values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``trim_mean(., 0.25)`` of the multisets holding ``sorted_values [..., K]`` (increasing) with
+    multiplicities ``counts [..., R, K]`` (each summing to the multiset's size): ``[..., R]``. The
+    mean of the sorted multiset's positions ``[g, size - g)``, g = int(0.25 size), as ``trim_mean``
+    takes them; ties are equal values, so their order does not matter."""
+    size = int(round(float(counts[..., 0, :].sum(axis=-1).ravel()[0])))
+    cut = int(TRIM * size)
+    upper = np.cumsum(counts, axis=-1)
+    weight = np.minimum(upper, size - cut)
+    weight -= np.maximum(upper - counts, cut)
+    np.maximum(weight, 0.0, out=weight)
+    return np.einsum("...rk,...k->...r", weight, sorted_values) / (size - 2 * cut)
+
+
+def _changes_ci(a: np.ndarray, b: np.ndarray, reps: int, confidence: float, seed: int | None) -> list[Interval]:
+    """CIs of ``_changes_batched(a, b)`` under the paired stratified bootstrap (the same run
+    counts per step for a and b), computed from resample counts over the sorted values: a
+    replicate costs O(runs x steps), not a partition of its resampled matrices. The replicates
+    have the distribution of ``stratified_bootstraps(_changes_batched, [a, b])``'s, not its draws."""
+    runs, tasks = a.shape
+    point = _changes_batched(a[None], b[None])[0]
+    per_task = [np.argsort(m, axis=0, kind="stable").T for m in (a, b)]  # [tasks, runs] each
+    # float32 in the replicates: counts and their cumulative sums are exact integers below 2^24,
+    # and a replicate's IQM is good to about 1e-6 relative, far inside any interval
+    per_task_values = [np.take_along_axis(m.T, order, axis=1).astype(np.float32) for m, order in zip((a, b), per_task)]
+    pooled = [np.argsort(m.T.ravel(), kind="stable") for m in (a, b)]  # task-major flat index t * runs + i
+    pooled_values = [m.T.ravel()[order].astype(np.float32) for m, order in zip((a, b), pooled)]
+    rng = np.random.default_rng(seed)
+    chunk = max(1, min(reps, 4_000_000 // max(tasks * runs, 1)))
+    values = []
+    done = 0
+    while done < reps:
+        r = min(chunk, reps - done)
+        counts = _resample_counts(rng, runs, tasks, r)  # float32 [tasks, r, runs]
+        flat = counts.transpose(1, 0, 2).reshape(r, tasks * runs)
+        iqm_pooled, iqm_steps = [], []
+        for i in range(2):
+            iqm_pooled.append(_trimmed_mean_of_counts(pooled_values[i], flat[:, pooled[i]]))
+            in_order = np.take_along_axis(counts, per_task[i][:, None, :], axis=2)
+            iqm_steps.append(_trimmed_mean_of_counts(per_task_values[i], in_order).mean(axis=0))
+        values.append(np.stack((iqm_pooled[0] / iqm_pooled[1] - 1.0, iqm_steps[0] / iqm_steps[1] - 1.0), axis=-1))
+        done += r
+    replicates = np.concatenate(values)
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.percentile(replicates, [100 * alpha, 100 * (1 - alpha)], axis=0)
+    return [Interval(float(v), float(lo), float(hi), confidence) for v, lo, hi in zip(point, low, high)]
+
+
+def _paired_poi_batched(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``[R]``: share of runs where a < b (ties 1/2), for paired runs ``[R, runs, 1]``."""
+    return np.mean(a < b, axis=(-2, -1)) + 0.5 * np.mean(a == b, axis=(-2, -1))
+
+
+def comparison_values(errors_a: np.ndarray, errors_b: np.ndarray) -> dict[str, float]:
+    """a against b (lower is better), ``[episodes, steps]`` of one window, paired by episode:
+    ``COMPARISON_METRICS`` to their values. The changes IQM(a) / IQM(b) - 1 pooled over episodes x
+    steps and of the mean of per-step IQMs; P(a < b) per step unpaired (rliable's, averaged over
+    the steps), of the per-episode RMSE over the window unpaired, and per episode paired (the share
+    of episodes where a's RMSE is lower, ties 1/2)."""
+    a, b = _as_matrix(errors_a), _as_matrix(errors_b)
+    if a.shape != b.shape:
+        raise ValueError(f"a and b must be paired [episodes, steps] of one window; got {a.shape} and {b.shape}")
+    pooled, per_step = _changes_batched(a[None], b[None])[0]
+    rmse_a, rmse_b = episode_rmse(a)[:, None], episode_rmse(b)[:, None]
+    values = (
+        pooled, per_step, probability_of_improvement(a, b), probability_of_improvement(rmse_a, rmse_b),
+        _paired_poi_batched(rmse_a[None], rmse_b[None])[0],
+    )  # fmt: skip
+    return dict(zip(COMPARISON_METRICS, (float(v) for v in values)))
+
+
+def comparison_intervals(
+    errors_a: np.ndarray, errors_b: np.ndarray, reps: int = 2000, confidence: float = 0.95, seed: int | None = 0
+) -> dict[str, Interval]:
+    """``comparison_values`` (the same statistics) with 95% (``confidence``) percentile CIs: the changes and the paired
+    PoI by the paired bootstrap (stratified per step for the changes, over episodes for the
+    paired PoI), the unpaired PoIs by the independent one (``poi_ci``, as rliable)."""
+    a, b = _as_matrix(errors_a), _as_matrix(errors_b)
+    if a.shape != b.shape:
+        raise ValueError(f"a and b must be paired [episodes, steps] of one window; got {a.shape} and {b.shape}")
+    rmse_a, rmse_b = episode_rmse(a)[:, None], episode_rmse(b)[:, None]
+    intervals = _changes_ci(a, b, reps, confidence, seed)
+    intervals += [
+        poi_ci(a, b, reps=reps, confidence=confidence, seed=seed),
+        poi_ci(rmse_a, rmse_b, reps=reps, confidence=confidence, seed=seed),
+        stratified_bootstrap(_paired_poi_batched, [rmse_a, rmse_b], reps=reps, confidence=confidence, seed=seed),
+    ]
+    return dict(zip(COMPARISON_METRICS, intervals))
+
+
+def direction_verdict(values: dict[str, float]) -> str:
+    """"lower under every metric", "higher under every metric" or "no difference" when all of
+    ``COMPARISON_METRICS`` agree (changes below / above 0, PoIs above / below 1/2, or all exactly
+    neutral), else "depends on the metric"."""
+    changes = [values[m] for m in CHANGE_METRICS]
+    pois = [values[m] for m in POI_METRICS]
+    if all(c == 0 for c in changes) and all(p == 0.5 for p in pois):
+        return "no difference"
+    if all(c < 0 for c in changes) and all(p > 0.5 for p in pois):
+        return "lower under every metric"
+    if all(c > 0 for c in changes) and all(p < 0.5 for p in pois):
+        return "higher under every metric"
+    return "depends on the metric"

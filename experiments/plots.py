@@ -29,6 +29,7 @@ from experiments import metrics  # noqa: E402
 COLOURS = {
     "predefined": "#444444",
     "reference-orbit": "#8c564b",
+    "reference-orbit-clipped": "#c49c94",
     "straight": "#bcbd22",
 }
 CYCLE = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#e377c2"]

@@ -8,10 +8,12 @@ the policy for the env config it will be evaluated on.
 Accepted specs, tried in this order:
 
 1. a baseline name: ``predefined`` (``rostrack_mpe.policies.PredefinedPath``), ``reference-orbit``
-   (``ReferenceOrbit``), ``straight`` (``StraightRun``), ``lead`` (``LeadPath``, for moving targets
-   with a velocity-carrying estimator), ``assignment`` (``AssignmentPath``, several trackers and
-   targets), ``predefined-truth`` (``TruthCircle``: the circle around the true target, a
-   diagnostic that reads the env's state);
+   (``ReferenceOrbit``, the public code's controller, unclipped as it flies there),
+   ``reference-orbit-clipped`` (``ReferenceOrbit(clipped=True)``, rostrack's earlier version:
+   clipped to [-1, 1], -1 before the first estimate), ``straight`` (``StraightRun``), ``lead``
+   (``LeadPath``, for moving targets with a velocity-carrying estimator), ``assignment``
+   (``AssignmentPath``, several trackers and targets), ``predefined-truth`` (``TruthCircle``: the
+   circle around the true target, a diagnostic that reads the env's state);
 2. a path to a run folder (``runs/<name>``, holding ``config.toml`` and ``checkpoints/``), or to a
    checkpoint file inside one (``runs/<name>/checkpoints/final.pt``);
 3. the name of a shipped policy (a folder under ``experiments/checkpoints/``, same layout as a
@@ -20,6 +22,7 @@ Accepted specs, tried in this order:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -98,6 +101,7 @@ def baseline(name: str, config: Any) -> Any:
     classes = {
         "predefined": PredefinedPath,
         "reference-orbit": ReferenceOrbit,
+        "reference-orbit-clipped": functools.partial(ReferenceOrbit, clipped=True),
         "straight": StraightRun,
         "lead": LeadPath,
         "assignment": AssignmentPath,

@@ -15,7 +15,12 @@ What it runs (``runs/reproduce/`` by default; minutes on 2 CPU cores):
 5. **Figures**: training curves of the shipped runs (Figs. 2-3), trajectories (Figs. 4, 6), the
    loop-radius study (Fig. 5), error per step (Fig. 7); PNG and SVG in ``figures/``.
 6. ``report.md`` with the tables, the paper's claims beside the measured numbers, and
-   ``summary.json`` with everything.
+   ``summary.json`` with everything. Every comparison behind a claim (a learned policy against a
+   yardstick over a window) is computed on the paper's ``episodes`` and on ``large_episodes``
+   (1000) paired episodes, each under both IQM definitions and three probabilities of
+   improvement (``experiments.metrics.comparison_intervals``); a claim's verdict is the one all
+   its readings give (both sets x the two IQMs, or x the three PoIs), else "depends on the
+   metric", with the table beside it.
 7. **Beyond the paper** (``experiments.beyond``, ``beyond_episodes`` paired episodes, 1000 by
    default): moving targets with one tracker and teams of trackers, classical paths against the
    shipped learned planners.
@@ -171,13 +176,22 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
     seed: int = 1_000_000,
     beyond_episodes: int = 1000,
+    large_episodes: int = 1000,
 ) -> str:
-    from experiments import plots, reporting, studies, training
+    """Run the main job into ``out`` and return report.md's text (module docstring).
+
+    ``large_episodes``: the paired episodes of the large evaluation set on which every comparison
+    is also made (seeds ``seed .. seed + large_episodes - 1``; the paper's ``episodes`` are its
+    first ones). At least 1000 for the report's verdicts; smaller only to test the job quickly.
+    """
+    from experiments import metrics, plots, reporting, studies, training
     from experiments.compare import env_differences, run_protocol
     from experiments.evaluation import orbit_stats, save_result, summarize
     from experiments.paths import prepare_output_dir
     from experiments.policies import resolve_policy
 
+    if isinstance(large_episodes, bool) or not isinstance(large_episodes, int) or large_episodes < 1:
+        raise UserError(f"large_episodes={large_episodes!r} is invalid; allowed: an integer >= 1 (1000 for the report's verdicts)")
     progress = progress or _progress_default
     start = time.perf_counter()
     if (Path(out) / REPORT_MARKER).is_file():
@@ -199,7 +213,7 @@ def reproduce(
         spec.name = name
     labels = {s.name: s.label for s in SHIPPED}
     saca15, sacc15, saca200, fast15 = (specs[s.name] for s in SHIPPED)
-    report: dict[str, Any] = {"episodes": episodes, "seed": seed, "retrain": retrain, "sources": sources}
+    report: dict[str, Any] = {"episodes": episodes, "large_episodes": large_episodes, "seed": seed, "retrain": retrain, "sources": sources}
 
     # 1. Test 2b, 15 m
     env15 = saca15.env_config
@@ -216,6 +230,21 @@ def reproduce(
     report["test2b_15m"] = sum15
     report["test2b_15m_vs_reference_orbit"] = sum15_orbit
     report["depth_200m"] = sum200
+    # the claims' comparisons again on the large set (the policies they name, nothing recorded)
+    large_start = time.perf_counter()
+    large15 = run_protocol([saca15, fast15, *base], env15, large_episodes, 200, seed, record=0, progress=progress)
+    large200 = run_protocol([saca200], env200, large_episodes, 200, seed, record=0, progress=progress)
+    sets = {
+        "paper": {r.name: r.errors for r in res15},
+        "large": {r.name: r.errors for r in large15},
+    }
+    report["comparisons"] = comparisons(sets, _claim_pairs(), {"paper": reps, "large": min(reps, LARGE_SET_REPS)})
+    report["steady_200m"] = {
+        label: _iqms(metrics.window(results[0].errors, 126, 200))
+        for label, results in (("paper", [r for r in res200 if r.name == saca200.name]), ("large", large200))
+    }
+    report["large_set_wall_s"] = time.perf_counter() - large_start
+    progress(f"large set ({large_episodes} episodes) evaluated and compared in {report['large_set_wall_s']:.0f} s")
     report["env_differences"] = {s.name: env_differences(s, env15) for s in (saca15, sacc15, fast15)}
     for res in res15:
         save_result(res, out / "errors" / "test2b_15m")
@@ -270,7 +299,7 @@ def reproduce(
     )
     figs["errors_200m"] = plots.error_per_step({r.name: r.errors for r in res200}, figures / "fig7b_error_per_step_200m", title=f"200 m depth: {episodes} paired episodes")
     report["figures"] = figs
-    report["claims"] = claims(sum15, sum15_orbit, sum200, shapes, study)
+    report["claims"] = claims(report["comparisons"], report["steady_200m"], shapes, study, {"paper": episodes, "large": large_episodes})
     beyond_text = ""
     if beyond_episodes:
         from experiments.beyond import beyond_the_paper
@@ -285,8 +314,55 @@ def reproduce(
 
 
 # --------------------------------------------------------------------------- claims
-def _win(summary: dict, policy: str, window: str, key: str) -> dict | None:
-    return summary["policies"].get(policy, {}).get("windows", {}).get(window, {}).get(key)
+SETS = ("paper", "large")  # the paper's episodes and the large paired set (report["comparisons"])
+YARDSTICKS = (  # name in the claims, policy, the windows its claims are made on
+    ("the predefined path", "predefined", ("steps 1-75", "steps 3-75", "steps 126-200")),
+    ("the public code's predefined-path controller (reference-orbit)", "reference-orbit", ("steps 3-75",)),
+)
+DEPENDS = "depends on the metric"
+# Bootstrap replicates of the large set's CIs (the paper's set keeps ``reps``, 2000): at 1000
+# episodes the intervals are about a third as wide as at 100, and 500 replicates leave 12 in each
+# 2.5% tail. With 2000 the large set's part of `rostrack reproduce` took 542 s on 2 shared cores,
+# with 500 about 2 minutes (docs/reproduction.md, "Verdict rule").
+LARGE_SET_REPS = 500
+
+
+def _claim_pairs() -> list[tuple[str, str, str]]:
+    """(policy, yardstick, window) of every comparison a claim is made on."""
+    saca, fast = SHIPPED[0].name, SHIPPED[3].name
+    return [(policy, yardstick, window) for policy in (saca, fast) for _, yardstick, windows in YARDSTICKS for window in windows]
+
+
+def _iqms(errors: Any) -> dict[str, float]:
+    """The two IQM definitions of a window ``[episodes, steps]`` (metres)."""
+    from experiments import metrics
+
+    return {"pooled IQM": metrics.iqm(errors), "mean of per-step IQMs": float(metrics.iqm(errors, axis=0).mean())}
+
+
+def comparisons(sets: dict[str, dict[str, Any]], pairs: list[tuple[str, str, str]], reps: dict[str, int]) -> list[dict[str, Any]]:
+    """Each (policy, yardstick, window) of ``pairs`` on each set of ``sets`` (label to
+    ``{policy: errors [episodes, 200]}``) under the five metrics of
+    ``metrics.comparison_intervals`` (``reps[label]`` bootstrap replicates), with the direction all
+    five agree on (``metrics.direction_verdict``)."""
+    from experiments import metrics
+    from experiments.evaluation import WINDOWS
+
+    out = []
+    for policy, yardstick, window in pairs:
+        first, last = WINDOWS[window]
+        entry: dict[str, Any] = {"policy": policy, "yardstick": yardstick, "window": window, "sets": {}}
+        for label, errors in sets.items():
+            a, b = metrics.window(errors[policy], first, last), metrics.window(errors[yardstick], first, last)
+            intervals = metrics.comparison_intervals(a, b, reps=reps[label])
+            entry["sets"][label] = {
+                "episodes": int(a.shape[0]),
+                "bootstrap_reps": reps[label],
+                "metrics": {name: interval.as_dict() for name, interval in intervals.items()},
+                "direction": metrics.direction_verdict({name: i.value for name, i in intervals.items()}),
+            }
+        out.append(entry)
+    return out
 
 
 def _fmt(d: dict | None, pct: bool = False) -> str:
@@ -322,32 +398,57 @@ def _poi_verdict(poi: dict | None) -> str:
     return f"does not reproduce: PoI {poi['value']:.2f} (0.61 in the paper)"
 
 
-def claims(sum15: dict, sum15_orbit: dict, sum200: dict, shapes: dict, study: Any) -> list[dict[str, str]]:
+def _steady_verdict(rel: dict | None) -> str:
+    if not rel:
+        return "n/a"
+    if abs(rel["value"]) <= 0.25:
+        return f"reproduces: within 25% of the predefined path ({100 * rel['value']:+.1f}%)"
+    return f"does not reproduce: {100 * rel['value']:+.1f}% against the predefined path"
+
+
+def agreed_verdict(readings: dict[str, str]) -> str:
+    """One claim's verdict from its verdict under each reading (``"<metric>, <n> episodes"`` to
+    a verdict). Where every reading gives the same ``verdict_class``, the first reading's verdict
+    (the paper's episodes, pooled IQM or per-step PoI) with the number of readings that agree;
+    otherwise "depends on the metric", naming each reading's class."""
+    classes = {label: verdict_class(verdict) for label, verdict in readings.items()}
+    if len(set(classes.values())) == 1:
+        first = next(iter(readings.values()))
+        return f"{first}; the same under all {len(readings)} readings (metrics x episode sets)" if len(readings) > 1 else first
+    return f"{DEPENDS}: " + "; ".join(f"{label}: {cls}" for label, cls in classes.items())
+
+
+def _readings(entry: dict, names: tuple[str, ...], verdict: Callable[[dict], str], sizes: dict[str, int]) -> dict[str, str]:
+    return {f"{name}, {sizes[label]} episodes": verdict(entry["sets"][label]["metrics"][name]) for label in SETS for name in names}
+
+
+def _measured(entry: dict, name: str, pct: bool, sizes: dict[str, int]) -> str:
+    return "; ".join(f"{_fmt(entry['sets'][label]['metrics'][name], pct)} ({sizes[label]} ep.)" for label in SETS)
+
+
+def claims(comparisons: list[dict], steady_200m: dict[str, dict[str, float]], shapes: dict, study: Any, sizes: dict[str, int]) -> list[dict[str, str]]:
     """The paper's claims with our measurements. The early-episode claims are checked against our
-    predefined path (``sum15``) and against the public code's controller that flew the paper's
-    predefined-path curves (``sum15_orbit``, reference ``reference-orbit``)."""
+    predefined path and against the public code's controller that flew the paper's
+    predefined-path curves (reference-orbit). Each comparison claim is judged under every reading
+    of ``comparisons`` (two IQM changes or three PoIs, on the paper's and on the large episode
+    set; ``sizes`` gives their episodes) and holds only where all agree (``agreed_verdict``)."""
+    from experiments import metrics
+
     saca, _, saca200, fast = (s.name for s in SHIPPED)
+    found = {(c["policy"], c["yardstick"], c["window"]): c for c in comparisons}
     out = []
-    yardsticks = (
-        ("the predefined path", sum15, ("steps 1-75", "steps 3-75")),
-        ("the public code's predefined-path controller (reference-orbit)", sum15_orbit, ("steps 3-75",)),
-    )
     for policy, label in ((saca, "SAC(a)"), (fast, "SAC(a) `fast`")):
-        for yardstick, summary, windows in yardsticks:
+        for yardstick, name, windows in YARDSTICKS:
             for window in windows:
-                rel = _win(summary, policy, window, "relative_change")
-                out.append({"claim": f"{label} IQM error early in the episode is 17% lower than {yardstick} ({window})", "paper": "-17%", "measured": _fmt(rel, pct=True), "verdict": _early_change_verdict(rel)})
-                poi = _win(summary, policy, window, "probability_of_improvement")
-                out.append({"claim": f"probability of improvement of {label} over {yardstick} is 0.61 ({window})", "paper": "0.61", "measured": _fmt(poi), "verdict": _poi_verdict(poi)})
-        rel = _win(sum15, policy, "steps 126-200", "relative_change")
-        verdict = "n/a"
-        if rel:
-            verdict = (
-                f"reproduces: within 25% of the predefined path ({100 * rel['value']:+.1f}%)"
-                if abs(rel["value"]) <= 0.25
-                else f"does not reproduce: {100 * rel['value']:+.1f}% against the predefined path"
-            )
-        out.append({"claim": f"steady state (steps 126-200): {label} similar to the predefined path", "paper": "similar", "measured": _fmt(rel, pct=True), "verdict": verdict})
+                entry = found[(policy, name, window)]
+                if window == "steps 126-200":
+                    readings = _readings(entry, metrics.CHANGE_METRICS, _steady_verdict, sizes)
+                    out.append({"claim": f"steady state ({window}): {label} similar to {yardstick}", "paper": "similar", "measured": _measured(entry, "pooled IQM", True, sizes), "verdict": agreed_verdict(readings)})
+                    continue
+                readings = _readings(entry, metrics.CHANGE_METRICS, _early_change_verdict, sizes)
+                out.append({"claim": f"{label} IQM error early in the episode is 17% lower than {yardstick} ({window})", "paper": "-17%", "measured": _measured(entry, "pooled IQM", True, sizes), "verdict": agreed_verdict(readings)})
+                readings = _readings(entry, metrics.POI_METRICS, _poi_verdict, sizes)
+                out.append({"claim": f"probability of improvement of {label} over {yardstick} is 0.61 ({window})", "paper": "0.61", "measured": _measured(entry, "PoI per step", False, sizes), "verdict": agreed_verdict(readings)})
     r15 = shapes.get(f"{saca} at 15 m", {}).get("radius_m")
     r200 = shapes.get(f"{saca200} at 200 m", {}).get("radius_m")
     if r15 is not None and r200 is not None:
@@ -359,10 +460,12 @@ def claims(sum15: dict, sum15_orbit: dict, sum200: dict, shapes: dict, study: An
         else:
             verdict = f"does not reproduce: loop radius {r15:.0f} m at 15 m vs {r200:.0f} m at 200 m"
         out.append({"claim": "the agent trained at 200 m flies a larger loop than the one trained at 15 m (Fig. 6)", "paper": "larger radius", "measured": f"{r15:.0f} m (15 m agent) vs {r200:.0f} m (200 m agent), steady-state loop radius", "verdict": verdict})
-    steady = _win(sum200, saca200, "steps 126-200", "iqm_m")
-    if steady:
-        ok = steady["value"] < PAPER["depth_error_threshold_m"]
-        out.append({"claim": "the 200 m SAC(a) keeps the error below 0.16 m (section V-C)", "paper": "< 0.16 m", "measured": f"IQM {_fmt(steady)} m (steps 126-200)", "verdict": "reproduces" if ok else f"does not reproduce: {steady['value']:.2f} m"})
+    readings = {
+        f"{name}, {sizes[label]} episodes": ("reproduces" if value < PAPER["depth_error_threshold_m"] else f"does not reproduce: {value:.2f} m")
+        for label in SETS for name, value in steady_200m[label].items()
+    }  # fmt: skip
+    measured = "; ".join(f"IQM {steady_200m[label]['pooled IQM']:.2f} m ({sizes[label]} ep.)" for label in SETS)
+    out.append({"claim": "the 200 m SAC(a) keeps the error below 0.16 m (section V-C)", "paper": "< 0.16 m", "measured": f"{measured}, steps 126-200", "verdict": agreed_verdict(readings)})
     b30, b300 = study.best_radius_m(30), study.best_radius_m(300)
     big30 = study.iqm_m[study.windows.index(30), -1] > 2 * study.iqm_m[study.windows.index(30)].min()
     out.append({
@@ -374,8 +477,26 @@ def claims(sum15: dict, sum15_orbit: dict, sum200: dict, shapes: dict, study: An
     return out
 
 
+def comparison_table(comparisons: list[dict]) -> str:
+    """Markdown: every comparison on every episode set under the five metrics, with the direction
+    they agree on (or "depends on the metric")."""
+    from experiments import metrics
+
+    head = "| policy | against | window | episodes | " + " | ".join(metrics.COMPARISON_METRICS) + " | all five say |"
+    lines = [head, "|---|---|---|---:|" + "---:|" * len(metrics.COMPARISON_METRICS) + "---|"]
+    for c in comparisons:
+        for label in SETS:
+            cell = c["sets"][label]
+            values = [_fmt(cell["metrics"][m], pct=m in metrics.CHANGE_METRICS) for m in metrics.COMPARISON_METRICS]
+            lines.append(f"| {c['policy']} | {c['yardstick']} | {c['window']} | {cell['episodes']} | " + " | ".join(values) + f" | {cell['direction']} |")
+    return "\n".join(lines)
+
+
 def verdict_class(verdict: str) -> str:
-    """"reproduced", "partly", "not reproduced", "inconclusive" or "not tested" for one claim's verdict."""
+    """"reproduced", "partly", "not reproduced", "inconclusive", "depends on the metric" or "not
+    tested" for one claim's verdict."""
+    if verdict.startswith(DEPENDS):
+        return DEPENDS
     if verdict.startswith(("reproduces the direction", "partly", "SAC(a) better")):
         return "partly"
     if verdict.startswith("reproduces"):
@@ -398,7 +519,8 @@ def render_report(report: dict, out: Path, labels: dict, study: Any) -> str:
     lines = [
         "# Reproduction of Masmitja et al., section V (range-only target localisation with RL)",
         "",
-        f"Made by `rostrack reproduce{' --retrain' if report['retrain'] else ''} --episodes {report['episodes']}` in {report['wall_s']:.0f} s. "
+        f"Made by `rostrack reproduce{' --retrain' if report['retrain'] else ''} --episodes {report['episodes']} --large-episodes {report['large_episodes']}` in {report['wall_s']:.0f} s "
+        f"({report['large_set_wall_s']:.0f} s of it for the large set). "
         "Policies: " + ", ".join(f"`{k}` ({labels.get(k, k)}; {v})" for k, v in report["sources"].items()) + ".",
         "",
         "Protocol (section V-D, Agarwal et al. 2021): every policy runs the same episodes (identical initial "
@@ -414,6 +536,18 @@ def render_report(report: dict, out: Path, labels: dict, study: Any) -> str:
     for c in report["claims"]:
         lines.append(f"| {c['claim']} | {c['paper']} | {c['measured']} | {c['verdict']} |")
     lines += [
+        "",
+        f"Each comparison claim is judged on the paper's {report['episodes']} episodes and on {report['large_episodes']} "
+        f"paired episodes (seeds {report['seed']}.., the first {report['episodes']} being the paper's), under both IQM "
+        "definitions (pooled over episodes x steps; mean of the per-step IQMs) or all three probabilities of improvement "
+        "(per step, unpaired, as rliable; per-episode RMSE over the window, unpaired; per episode, paired). It counts as "
+        "reproduced only where every reading agrees; otherwise the verdict is \"depends on the metric\" and names each "
+        "reading. Every comparison under all five metrics (change a / b - 1, P(lower error); 95% bootstrap CIs from "
+        f"{report['comparisons'][0]['sets']['paper']['bootstrap_reps']} replicates on the paper's episodes and "
+        f"{report['comparisons'][0]['sets']['large']['bootstrap_reps']} on the large set, drawn apart from the tables "
+        "further down, so they may differ from those in the last digit):",
+        "",
+        comparison_table(report["comparisons"]),
         "",
         "How each verdict is computed and why some differ from the paper: "
         "[docs/reproduction.md](../../docs/reproduction.md) (in the repository). Not tested here:",

@@ -139,27 +139,14 @@ def accuracy_table(
 
 
 def comparison_line(row: dict[str, Any], base: dict[str, Any]) -> str:
-    """One markdown row: ``row`` against ``base`` over steps 126-200 under five metrics, and whether
-    they all agree ("lower" / "higher" / "no difference") or the verdict "depends on the metric"."""
-    a, b = metrics.window(row["errors"], 126, 200), metrics.window(base["errors"], 126, 200)
-    pooled = metrics.iqm(a) / metrics.iqm(b) - 1.0
-    per_step = float(np.mean(metrics.per_step_stats(a)["iqm"]) / np.mean(metrics.per_step_stats(b)["iqm"]) - 1.0)
-    poi_step = metrics.probability_of_improvement(a, b)
-    rmse_a, rmse_b = np.sqrt(np.mean(a**2, axis=1)), np.sqrt(np.mean(b**2, axis=1))
-    poi_episode = metrics.probability_of_improvement(rmse_a, rmse_b)
-    poi_paired = float(np.mean(rmse_a < rmse_b) + 0.5 * np.mean(rmse_a == rmse_b))
-    changes, pois = (pooled, per_step), (poi_step, poi_episode, poi_paired)
-    if all(c == 0 for c in changes) and all(p == 0.5 for p in pois):
-        verdict = "no difference"
-    elif all(c < 0 for c in changes) and all(p > 0.5 for p in pois):
-        verdict = "lower under every metric"
-    elif all(c > 0 for c in changes) and all(p < 0.5 for p in pois):
-        verdict = "higher under every metric"
-    else:
-        verdict = "depends on the metric"
+    """One markdown row: ``row`` against ``base`` over steps 126-200 under the five metrics of
+    ``metrics.comparison_values``, and whether they all agree (``metrics.direction_verdict``:
+    "lower" / "higher" / "no difference") or the verdict "depends on the metric"."""
+    values = metrics.comparison_values(metrics.window(row["errors"], 126, 200), metrics.window(base["errors"], 126, 200))
+    pooled, per_step, poi_step, poi_episode, poi_paired = (values[m] for m in metrics.COMPARISON_METRICS)
     return (
         f"| {row['preset']} | {row['population']} | {row['estimator']} | {row['path']} | {pooled:+.1%} | {per_step:+.1%} | "
-        f"{poi_step:.2f} | {poi_episode:.2f} | {poi_paired:.2f} | {verdict} |"
+        f"{poi_step:.2f} | {poi_episode:.2f} | {poi_paired:.2f} | {metrics.direction_verdict(values)} |"
     )
 
 

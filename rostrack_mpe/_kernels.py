@@ -26,13 +26,14 @@ MOTION_STATIC, MOTION_CONSTANT_VELOCITY, MOTION_RANDOM_HEADING, MOTION_LEVY, MOT
 # --------------------------------------------------------------------------- kinematics
 @njit(cache=True)
 def advance(
-    actions, slots, heading, tracker_pos, current, max_yaw, yaw_std, yaw_tape, step_len,
+    actions, slots, heading, tracker_pos, current, max_yaw, clip_actions, yaw_std, yaw_tape, step_len,
     motion, target_pos, target_step, target_speed, heading_tape, levy_tape,
     target_heading, turn_rate, turn_left, countdown, interval_tape, interval_first, interval_last, turn_steps,
 ):  # fmt: skip
     """One step of tracker kinematics (paper eq. 2) and target motion for every env.
 
-    ``actions`` [B, N] must be finite; they are clipped to [-1, 1] here. A preset's target flies
+    ``actions`` [B, N] must be finite; they are clipped to [-1, 1] here unless ``clip_actions`` is
+    False (``TrackingConfig.clip_actions``: the public env applies any action). A preset's target flies
     straight at its speed; when its countdown runs out it draws a new heading (``heading_tape``)
     and turns onto it at a constant rate over ``turn_steps`` steps, and draws the next countdown
     U{interval_first..interval_last} (``interval_tape``).
@@ -42,7 +43,10 @@ def advance(
     for b in range(num_envs):
         k = slots[b]
         for n in range(num_trackers):
-            dpsi = max_yaw * min(max(actions[b, n], -1.0), 1.0)  # actions are clipped to [-1, 1]
+            action = actions[b, n]
+            if clip_actions:
+                action = min(max(action, -1.0), 1.0)
+            dpsi = max_yaw * action
             if yaw_std > 0.0:
                 dpsi += yaw_std * yaw_tape[b, k, n]  # actuation noise w of eq. 2
             psi = (heading[b, n] + dpsi) % TWO_PI

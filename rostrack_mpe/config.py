@@ -69,6 +69,10 @@ class TrackingConfig:
     dt_s: float = 30.0  # time between range measurements (section V-A)
     speed_mps: float = 1.0  # constant surface speed (section V-A)
     max_yaw_step_rad: float = 0.3  # |dpsi| per step for |a| = 1 (public code, section 1.4)
+    # Actions are clipped to [-1, 1] before the turn. False applies any finite action, as the public
+    # env does (section 1.4): only for flying the public code's unclipped circle_path faithfully
+    # (ReferenceOrbit, whose evaluation sets it); the action space stays [-1, 1].
+    clip_actions: bool = True
     yaw_noise_std_rad: float = 0.0  # actuation noise w in dpsi = u + w (eq. 2); 0 as in the public code
     max_current_mps: float = 0.0  # ocean current: per-episode speed U(0, max), uniform direction
 
@@ -138,6 +142,7 @@ class TrackingConfig:
         _check_float(self, "dt_s", 0.0, MAX_STEP_S, low_open=True)
         _check_float(self, "speed_mps", 0.0, MAX_SPEED_MPS, low_open=True)
         _check_float(self, "max_yaw_step_rad", 0.0, math.pi, low_open=True)
+        _check_bool(self, "clip_actions")
         _check_float(self, "yaw_noise_std_rad", 0.0, math.pi)
         _check_float(self, "max_current_mps", 0.0, MAX_SPEED_MPS)
         _check_float(self, "depth_m", 0.0, 11_000.0)
@@ -282,6 +287,12 @@ def _check_int(cfg: TrackingConfig, name: str, low: int, high: int) -> None:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not low <= value <= high:
         _fail(name, value, f"an integer in [{low}, {high}]")
     object.__setattr__(cfg, name, int(value))  # numpy integers become plain ints
+
+
+def _check_bool(cfg: TrackingConfig, name: str) -> None:
+    value = getattr(cfg, name)
+    if not isinstance(value, bool):
+        _fail(name, value, "True or False")
 
 
 def _check_float(

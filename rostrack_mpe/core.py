@@ -227,7 +227,8 @@ class TrackingWorld:
 
     # --- step
     def step(self, actions: np.ndarray) -> None:
-        """Advance all envs one step; ``actions`` [B, N] finite (clipped to [-1, 1] in the kernel)."""
+        """Advance all envs one step; ``actions`` [B, N] finite (clipped to [-1, 1] in the kernel
+        unless ``config.clip_actions`` is False)."""
         cfg, s, tape = self.config, self.state, self.tape
         s.step_count += 1
         slots = s.step_count % tape.block
@@ -235,7 +236,7 @@ class TrackingWorld:
         if refill.size:
             tape.fill(refill, self.rngs)
         _kernels.advance(
-            actions, slots, s.heading, s.tracker_pos, s.current, cfg.max_yaw_step_rad, cfg.yaw_noise_std_rad,
+            actions, slots, s.heading, s.tracker_pos, s.current, cfg.max_yaw_step_rad, cfg.clip_actions, cfg.yaw_noise_std_rad,
             tape.yaw, cfg.step_length_km, self._motion, s.target_pos, s.target_step, s.target_speed,
             tape.target_heading, tape.levy_step, s.target_heading, s.target_turn_rate, s.target_turn_left,
             s.target_countdown, tape.turn_interval, self._turn_interval[0], self._turn_interval[1], TURN_STEPS,

@@ -2,7 +2,7 @@
 
 Every policy is built from the ``TrackingConfig`` of the env it drives and maps a batch of
 observations ``obs [B, N, obs_dim]`` (what ``TrackingVectorEnv`` returns) to yaw commands
-``[B, N, 1]`` float32 in [-1, 1]::
+``[B, N, 1]`` float32 in [-1, 1] (the faithful ``ReferenceOrbit`` alone exceeds it; see there)::
 
     venv = tracking_v0.vector_env(num_envs=100, autoreset=False)
     policy = PredefinedPath(venv.config)
@@ -24,7 +24,8 @@ The policies see only the observation (never the true target). They read it thro
   it at radius ``R = max(sqrt(2) * depth, 1.1 * minimum turning radius)`` with a vector-field
   guidance law. Stateless.
 * ``ReferenceOrbit``: the public code's approach-then-orbit heuristic ``utilities.circle_path``
-  (docs/reference-code.md, section 5.5), radius 110 m. Stateful (step counter, turn direction).
+  (docs/reference-code.md, section 5.5), radius 110 m, unclipped as the public code flies it
+  (``clipped=True``: clipped to [-1, 1]). Stateful (step counter, turn direction).
 * ``StraightRun``: constant zero yaw; the collinear geometry that the LS cannot solve. Stateless.
 * ``LeadPath``: the predefined circle for moving targets (needs a velocity-carrying estimator,
   "ekf" or "pf"; otherwise it is ``PredefinedPath``): round where the target is going, flown
@@ -215,14 +216,22 @@ class _Policy:
         self.config = config
         self.agents = [f"tracker_{i}" for i in range(config.num_trackers)]
 
+    # Whether the actions are clipped to [-1, 1]. False (the faithful ReferenceOrbit only) asks for
+    # an env that applies them unclipped: ``experiments.evaluation.evaluate_policy`` then flies the
+    # policy with ``TrackingConfig.clip_actions = False``.
+    clip_actions = True
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """Actions ``[B, N, 1]`` float32 in [-1, 1] for observations ``[B, N, obs_dim]``."""
+        """Actions ``[B, N, 1]`` float32 for observations ``[B, N, obs_dim]``, in [-1, 1] unless
+        ``clip_actions`` is False."""
         obs = np.asarray(obs)
         expected = (self.config.num_trackers, self.config.obs_dim)
         if obs.ndim != 3 or obs.shape[1:] != expected:
             raise ValueError(f"observations have shape {obs.shape}; expected [B, {expected[0]}, {expected[1]}]")
         action = self._act(split_observation(obs, self.config))
-        return np.clip(action, -1.0, 1.0).astype(np.float32)[..., None]
+        if self.clip_actions:
+            action = np.clip(action, -1.0, 1.0)
+        return action.astype(np.float32)[..., None]
 
     def act_dict(self, observations: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """One env (PettingZoo face): ``{agent: obs (obs_dim,)}`` to ``{agent: action (1,) float32}``.
@@ -403,32 +412,55 @@ class ReferenceOrbit(_Policy):
       ``psi - beta > pi`` turn +1 (direction +1); if ``0 < psi - beta < pi`` direction -1 and
       turn -1, or 0 within pi/4; if ``beta - psi > pi`` turn -1 (direction -1); if
       ``0 < beta - psi < pi`` direction +1 and turn +1, or 0 within pi/4; otherwise 0
-      (direction kept). The turn ``direction`` is stored per (env, tracker);
+      (direction kept). The turn ``direction`` is stored per (env, tracker). Before the first
+      estimate (calls 2-3: the estimate slot is zero, so ``beta = atan2(0, 0) = 0``) this steers
+      toward heading 0, as the public code does;
     * orbit: ``0.4 (theta + 0.7) direction - (1 - alpha_r)`` with ``theta`` the angle between the
       heading and the bearing (arccos of the unit vectors' dot product, [0, pi]) and
-      ``alpha_r = 64.181 r^-0.872`` (r in metres; 1.065 at 110 m);
-    * ``k < 2`` (the first call), or no estimate of the followed target yet: -1.
+      ``alpha_r = 64.181 r^-0.872`` (r in metres; 1.065 at 110 m). Not clipped: at most
+      ``0.4 (pi + 0.7) - (1 - alpha_r) = 1.60`` (0.48 rad per step), which the public env applies
+      unclipped (section 1.4);
+    * ``k < 2`` (the first call): -1.
+
+    The unclipped turn needs an env that does not clip: the policy says so with
+    ``clip_actions = False``, and ``experiments.evaluation.evaluate_policy`` flies it with
+    ``TrackingConfig.clip_actions = False`` (the other policies keep the clipping env; their
+    actions are in [-1, 1] anyway, so paired episodes stay paired). Driving an env directly, build
+    it with ``config.replace(clip_actions=False)``, or the env clips the turn to 0.3 rad.
+
+    ``clipped=True`` gives rostrack's earlier version (``reference-orbit-clipped``): the output
+    clipped to [-1, 1], and -1 (the tightest turn) instead of the bang-bang branch while the
+    followed target has no estimate. On Test 2b at 15 m, the paper's 100 episodes, the pooled IQM
+    error over steps 3-75 is 3.53 m for this faithful version and 3.66 m for the clipped one
+    (``rostrack compare saca-test2b-15m-fast reference-orbit reference-orbit-clipped predefined
+    --episodes 100 --reference reference-orbit``).
 
     ``reset(mask)`` sets ``k = 0`` and ``direction = -1`` (the public code's ``k == 1`` reset)
     for those rows; call it after ``env.reset()`` and, with auto-reset, for the rows where
-    ``terminated | truncated``. Differences from the public code: (1) the output is clipped to
-    [-1, 1] (the public code returns up to about 1.54, i.e. 0.46 rad per step, and its env does
-    not clip; our env clips anyway, so the clip only makes the returned action honest); (2) it
-    runs on every env and tracker (the public code handles one); (3) while the followed target
-    has no estimate (slot exactly zero) the orbit branch would divide by zero (NaN in the public
-    code), so that case returns -1 (the tightest turn, so the first LS points are not collinear);
-    ``k`` still counts and, while ``k < 4``, the direction is still set from ``beta = 0``.
-    A ``reset`` mask of another batch size drops the state (the next call starts fresh).
+    ``terminated | truncated``. Other differences from the public code: (1) it runs on every env
+    and tracker (the public code handles one); (2) with no estimate at ``k >= 4`` (only with
+    dropouts or a maximum range) the orbit branch divides by zero in the public code (NaN), so
+    that case returns -1. A ``reset`` mask of another batch size drops the state (the next call
+    starts fresh).
     """
 
-    def __init__(self, config: TrackingConfig, radius_m: float = REFERENCE_ORBIT_RADIUS_M, target: int | str = "nearest"):
+    def __init__(
+        self,
+        config: TrackingConfig,
+        radius_m: float = REFERENCE_ORBIT_RADIUS_M,
+        target: int | str = "nearest",
+        clipped: bool = False,
+    ):
         super().__init__(config)
         if isinstance(radius_m, bool) or not isinstance(radius_m, (int, float)) or not 0 < radius_m < math.inf:
             raise ValueError(f"radius_m={radius_m!r} is invalid; allowed: a finite number > 0 (metres)")
+        if not isinstance(clipped, bool):
+            raise ValueError(f"clipped={clipped!r} is invalid; allowed: True or False")
         self.target = _check_target(target, config)
         self.radius_m = float(radius_m)
         self.radius_km = self.radius_m / 1000.0
-        self.alpha_r = 64.181 * self.radius_m ** (-0.872)
+        self.alpha_r = 64.181 * self.radius_m ** (-0.872)  # the public code's power-law fit
+        self.clip_actions = clipped
         self.step_count = np.zeros((0, config.num_trackers), dtype=np.int64)  # k per (env, tracker)
         self.direction = np.zeros((0, config.num_trackers))  # stored turn direction +-1
 
@@ -486,7 +518,10 @@ class ReferenceOrbit(_Policy):
         orbit = 0.4 * (theta + 0.7) * self.direction - (1.0 - self.alpha_r)
 
         action = np.where(approaching, approach, orbit)
-        return np.where((k < 2) | ~known, -1.0, action)
+        # No estimate: the public code's orbit branch would give NaN; the clipped version also
+        # replaces the approach branch's turn toward heading 0 (calls 2-3) with -1.
+        no_estimate = ~known if self.clip_actions else ~known & ~approaching
+        return np.where((k < 2) | no_estimate, -1.0, action)
 
 
 # --------------------------------------------------------------------------- lead path

@@ -71,6 +71,21 @@ def test_recorded_trajectories():
     assert 50 < orbit["radius_m"] < 200
 
 
+def test_a_policy_that_asks_for_unclipped_actions_is_flown_unclipped():
+    """``clip_actions = False`` on the policy (the faithful reference-orbit) sets the env's flag:
+    the heading then changes by 0.3 x 1.5 = 0.45 rad per step instead of the clipped 0.3."""
+    unclipped = Constant(1.5)
+    unclipped.clip_actions = False
+    turns = {}
+    for policy in (Constant(1.5), unclipped):
+        res = evaluate_policy(policy, CFG, episodes=2, steps=6, seed=0, record=True)
+        legs = np.diff(res.trajectories["tracker"][:, :, 0], axis=1)
+        turns[policy is unclipped] = np.diff(np.unwrap(np.arctan2(legs[..., 1], legs[..., 0]), axis=1), axis=1)
+    np.testing.assert_allclose(turns[False], 0.3, atol=1e-9)
+    np.testing.assert_allclose(turns[True], 0.45, atol=1e-9)
+    assert CFG.clip_actions is True  # the caller's config is left as it was
+
+
 def test_summary_windows_and_reference():
     results = [evaluate_policy(baseline(n, CFG), CFG, episodes=16, steps=200, seed=1, name=n) for n in ("predefined", "reference-orbit")]
     s = summarize(results, reference="predefined", reps=200)

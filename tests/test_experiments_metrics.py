@@ -104,3 +104,44 @@ def test_against_rliable():
     assert poi.value == pytest.approx(float(np.ravel(p_point["a,b"])[0]))
     assert abs(poi.low - float(np.ravel(p_interval["a,b"][0])[0])) < 0.05
     assert abs(poi.high - float(np.ravel(p_interval["a,b"][1])[0])) < 0.05
+
+
+def test_trimmed_mean_of_resample_counts_is_trim_mean_of_the_resample():
+    """The counts form of the comparison bootstrap (``_changes_ci``) gives exactly trim_mean of the
+    resampled values, per step and pooled, ties included."""
+    rng = np.random.default_rng(2)
+    a = np.round(rng.gamma(2.0, size=(37, 5)), 1)  # rounded: many ties
+    counts = metrics._resample_counts(np.random.default_rng(1), 37, 5, 3)  # [tasks, reps, runs]
+    order = np.argsort(a, axis=0).T
+    per_step = metrics._trimmed_mean_of_counts(np.take_along_axis(a.T, order, 1), np.take_along_axis(counts, order[:, None, :], 2))
+    flat_order = np.argsort(a.T.ravel())
+    pooled = metrics._trimmed_mean_of_counts(a.T.ravel()[flat_order], counts.transpose(1, 0, 2).reshape(3, -1)[:, flat_order])
+    for r in range(3):
+        resample = [np.repeat(a[:, t], counts[t, r].astype(int)) for t in range(5)]
+        for t in range(5):
+            assert per_step[t, r] == pytest.approx(stats.trim_mean(resample[t], 0.25), rel=1e-6)
+        assert pooled[r] == pytest.approx(stats.trim_mean(np.concatenate(resample), 0.25), rel=1e-6)
+
+
+def test_comparison_under_five_metrics():
+    rng = np.random.default_rng(4)
+    b = rng.gamma(2.0, size=(60, 12))
+    a = 0.8 * b * rng.uniform(0.9, 1.1, size=b.shape)
+    values = metrics.comparison_values(a, b)
+    assert list(values) == list(metrics.COMPARISON_METRICS)
+    assert values["pooled IQM"] == pytest.approx(metrics.iqm(a) / metrics.iqm(b) - 1)
+    assert values["mean of per-step IQMs"] == pytest.approx(metrics.iqm(a, axis=0).mean() / metrics.iqm(b, axis=0).mean() - 1)
+    assert values["PoI per step"] == pytest.approx(metrics.probability_of_improvement(a, b))
+    rmse_a, rmse_b = np.sqrt((a**2).mean(axis=1)), np.sqrt((b**2).mean(axis=1))
+    assert values["PoI per episode"] == pytest.approx(metrics.probability_of_improvement(rmse_a, rmse_b))
+    assert values["PoI paired"] == pytest.approx(np.mean(rmse_a < rmse_b))
+    intervals = metrics.comparison_intervals(a, b, reps=400, seed=3)
+    for name, interval in intervals.items():
+        assert interval.value == pytest.approx(values[name]) and interval.low <= interval.value <= interval.high
+    # the counts bootstrap of the changes has the distribution of the generic paired one
+    generic = metrics.stratified_bootstraps(metrics._changes_batched, [a, b], reps=2000, seed=5)
+    fast = metrics._changes_ci(a, b, 2000, 0.95, 5)
+    for g, f in zip(generic, fast):
+        assert abs(g.low - f.low) < 0.01 and abs(g.high - f.high) < 0.01
+    assert metrics.direction_verdict(values) == "lower under every metric"
+    assert metrics.direction_verdict({**values, "PoI per step": 0.4}) == "depends on the metric"

@@ -39,7 +39,7 @@ def test_shipped_policy_files(name):
 
 def test_reproduce_on_shipped_checkpoints(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "8", "--bootstrap-reps", "100", "--study-episodes", "2", "--beyond-episodes", "4", "--out", "rep"],
+        [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "8", "--large-episodes", "12", "--bootstrap-reps", "100", "--study-episodes", "2", "--beyond-episodes", "4", "--out", "rep"],
         cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
@@ -59,6 +59,12 @@ def test_reproduce_on_shipped_checkpoints(tmp_path):
     errors = np.load(out / "errors" / "test2b_15m" / f"errors_{SHIPPED[0].name}.npy")
     assert errors.shape == (8, 200) and np.isfinite(errors).all()
     assert len(summary["claims"]) >= 6
+    # every claim's comparison on the paper's episodes and on the large set, under five metrics
+    assert summary["large_episodes"] == 12 and len(summary["comparisons"]) == 8
+    for comparison in summary["comparisons"]:
+        assert [comparison["sets"][s]["episodes"] for s in ("paper", "large")] == [8, 12]
+        assert set(comparison["sets"]["large"]["metrics"]) == {"pooled IQM", "mean of per-step IQMs", "PoI per step", "PoI per episode", "PoI paired"}
+    assert "| policy | against | window | episodes | pooled IQM | mean of per-step IQMs |" in report
     # beyond the paper: every population, each with its classical reference and its figures
     beyond = summary["beyond_the_paper"]["populations"]
     assert set(beyond) == {"1x1", "3x3", "2x2", "4x4", "5x5"}
@@ -69,18 +75,46 @@ def test_reproduce_on_shipped_checkpoints(tmp_path):
     # the terminal gets one line per claim and the report's path, not the report
     lines = proc.stdout.splitlines()
     assert len(lines) == len(summary["claims"]) + 1 and lines[-1].startswith(f"report: {Path('rep') / 'report.md'}")
-    assert all(line.split(":")[0] in ("reproduced", "partly", "not reproduced", "inconclusive", "not tested") for line in lines[:-1])
+    assert all(line.split(":")[0] in ("reproduced", "partly", "not reproduced", "inconclusive", "depends on the metric", "not tested") for line in lines[:-1])
     assert "Not tested here" in report and "algorithm comparison" in report
     # running the main job again replaces its own report; a folder it did not write is refused
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
     for folder, ok in (("rep", True), ("other", False)):
         again = subprocess.run(
-            [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "2", "--bootstrap-reps", "20", "--study-episodes", "1", "--beyond-episodes", "0", "--out", folder],
+            [sys.executable, "-m", "experiments.cli", "reproduce", "--episodes", "2", "--large-episodes", "3", "--bootstrap-reps", "20", "--study-episodes", "1", "--beyond-episodes", "0", "--out", folder],
             cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300,
         )  # fmt: skip
         assert (again.returncode == 0) == ok and "Traceback" not in again.stderr, again.stderr
     assert "already exists" in again.stderr and (tmp_path / "other" / "notes.txt").read_text() == "mine"
+
+
+def _entry(large_per_step: dict) -> dict:
+    """One comparison: SAC(a) 20% below the yardstick under both IQMs and PoI 0.62 under all three
+    PoIs on both sets, except the large set's mean of per-step IQMs (``large_per_step``)."""
+    lower = {"value": -0.2, "low": -0.22, "high": -0.18}
+    poi = {"value": 0.62, "low": 0.6, "high": 0.64}
+    cell = {"pooled IQM": lower, "mean of per-step IQMs": lower, "PoI per step": poi, "PoI per episode": poi, "PoI paired": poi}
+    return {"sets": {"paper": {"metrics": cell}, "large": {"metrics": {**cell, "mean of per-step IQMs": large_per_step}}}}
+
+
+def test_a_claim_holds_only_where_every_metric_and_episode_set_agree():
+    from experiments import metrics, reproduce
+
+    sizes = {"paper": 100, "large": 1000}
+    agree = reproduce._readings(_entry({"value": -0.19, "low": -0.2, "high": -0.18}), metrics.CHANGE_METRICS, reproduce._early_change_verdict, sizes)
+    assert list(agree) == ["pooled IQM, 100 episodes", "mean of per-step IQMs, 100 episodes", "pooled IQM, 1000 episodes", "mean of per-step IQMs, 1000 episodes"]
+    verdict = reproduce.agreed_verdict(agree)
+    assert verdict.startswith("reproduces: lower than the paper's -17%") and "all 4 readings" in verdict
+    assert reproduce.verdict_class(verdict) == "reproduced"
+    # on 1000 episodes the mean of per-step IQMs is 5% higher: the claim no longer counts as reproduced
+    split = reproduce._readings(_entry({"value": 0.05, "low": 0.03, "high": 0.07}), metrics.CHANGE_METRICS, reproduce._early_change_verdict, sizes)
+    verdict = reproduce.agreed_verdict(split)
+    assert verdict.startswith("depends on the metric: ") and "mean of per-step IQMs, 1000 episodes: not reproduced" in verdict
+    assert reproduce.verdict_class(verdict) == "depends on the metric"
+    # the PoI claim of the same comparison is judged by the three PoIs only, which agree
+    pois = reproduce._readings(_entry({"value": 0.05, "low": 0.03, "high": 0.07}), metrics.POI_METRICS, reproduce._poi_verdict, sizes)
+    assert reproduce.verdict_class(reproduce.agreed_verdict(pois)) == "reproduced" and len(pois) == 6
 
 
 def test_retrain_trains_each_shipped_config_in_the_process_pool(tmp_path, monkeypatch):

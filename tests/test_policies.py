@@ -4,9 +4,11 @@ Measured with seed 0 over 100 episodes of 200 steps (window 30, Gaussian 1 m noi
 autoreset off (an episode that terminates keeps stepping, so step 200 is always read):
 PredefinedPath at 15 m depth (R = 110 m): 100/100 under 1 m at step 200, median 0.28 m, 1 episode
 terminated by d_min; at 200 m depth (R = 283 m): 83/100 under 1 m, median 0.60 m, 1 terminated by
-d_min, none by d_max. ReferenceOrbit (the public code's 110 m heuristic): 100/100, median 0.31 m at
-15 m; 85/100, median 0.64 m at 200 m; but 50 (52) of the episodes pass within d_min = 20 m of the
-estimate on the way in (terminated, -1); slower to converge (median 1.7 m at step 50 against 0.43 m).
+d_min, none by d_max. ReferenceOrbit (the public code's 110 m heuristic, unclipped as there): 100/100,
+median 0.29 m at 15 m, but 46 of the episodes pass within d_min = 20 m of the estimate on the way in
+(terminated, -1). Its clipped version (rostrack's earlier one): 100/100, median 0.31 m at 15 m;
+85/100, median 0.64 m at 200 m; 50 (52) episodes terminated; slower to converge than the
+predefined path (median 1.7 m at step 50 against 0.43 m).
 """
 
 from __future__ import annotations
@@ -30,10 +32,19 @@ STEPS = 200
 FAR_REWARD = -50.0  # a step whose shared reward is below this carried the -100 d_max penalty
 
 
+# The largest |action| of the unclipped ReferenceOrbit: its orbit law at theta = pi (110 m circle).
+UNCLIPPED_MAX = 0.4 * (math.pi + 0.7) - (1.0 - 64.181 * 110.0**-0.872)
+
+
+def action_bound(policy) -> float:
+    return 1.0 if policy.clip_actions else UNCLIPPED_MAX + 1e-6
+
+
 def run_batch(policy_cls, num_envs=EPISODES, steps=STEPS, seed=0, policy_kwargs=None, **config):
-    """Run ``steps`` steps without auto-reset; collect per-step arrays."""
-    venv = tracking_v0.vector_env(num_envs=num_envs, autoreset=False, **config)
-    policy = policy_cls(venv.config, **(policy_kwargs or {}))
+    """Run ``steps`` steps without auto-reset; collect per-step arrays. A policy that asks for
+    unclipped actions (``clip_actions`` False) gets an env that does not clip them."""
+    policy = policy_cls(TrackingConfig(**config), **(policy_kwargs or {}))
+    venv = tracking_v0.vector_env(num_envs=num_envs, autoreset=False, clip_actions=policy.clip_actions, **config)
     obs, info = venv.reset(seed=seed)
     policy.reset()
     log = {"error_m": [], "reward": [], "terminated": [], "truncated": [], "degenerate": [], "has_estimate": [],
@@ -42,7 +53,7 @@ def run_batch(policy_cls, num_envs=EPISODES, steps=STEPS, seed=0, policy_kwargs=
         actions = policy(obs)
         assert actions.shape == (num_envs, venv.config.num_trackers, 1)
         assert actions.dtype == np.float32
-        assert np.all(np.abs(actions) <= 1.0)
+        assert np.all(np.abs(actions) <= action_bound(policy))
         obs, reward, terminated, truncated, info = venv.step(actions)
         state, est = venv.world.state, venv.world.estimator
         log["error_m"].append(info["error_m"])
@@ -133,8 +144,8 @@ def test_straight_run_is_degenerate_but_finite():
 # --------------------------------------------------------------------------- PettingZoo face
 @pytest.mark.parametrize("policy_cls", [PredefinedPath, ReferenceOrbit, StraightRun])
 def test_act_dict_runs_a_full_parallel_episode(policy_cls):
-    env = tracking_v0.parallel_env()
-    policy = policy_cls(env.config)
+    policy = policy_cls(TrackingConfig())
+    env = tracking_v0.parallel_env(clip_actions=policy.clip_actions)
     observations, _ = env.reset(seed=3)
     policy.reset()
     steps = 0
@@ -142,7 +153,9 @@ def test_act_dict_runs_a_full_parallel_episode(policy_cls):
         actions = policy.act_dict(observations)
         assert set(actions) == set(env.agents)
         for action in actions.values():
-            assert action.shape == (1,) and action.dtype == np.float32 and env.action_space("tracker_0").contains(action)
+            assert action.shape == (1,) and action.dtype == np.float32
+            # in the action space, except the unclipped turns of the public code's controller
+            assert env.action_space("tracker_0").contains(action) or (not policy.clip_actions and abs(action[0]) <= action_bound(policy))
         observations, rewards, terminations, truncations, infos = env.step(actions)
         steps += 1
     assert steps == env.config.max_cycles or any(terminations.values())
@@ -214,7 +227,7 @@ def test_policies_on_other_layouts_and_sizes(name, policy_cls):
     for _ in range(250):
         actions = policy(obs)
         assert actions.shape == (16, n, 1) and actions.dtype == np.float32
-        assert np.isfinite(actions).all() and np.all(np.abs(actions) <= 1.0)
+        assert np.isfinite(actions).all() and np.all(np.abs(actions) <= action_bound(policy))
         obs, _, terminated, truncated, _ = venv.step(actions)
         policy.reset(terminated[:, 0] | truncated[:, 0])
     env = tracking_v0.parallel_env(**LAYOUT_CONFIGS[name])
@@ -302,9 +315,11 @@ def test_reference_orbit_formula_and_state():
     theta = math.atan2(np.float32(0.04), np.float32(0.06))
     expected = 0.4 * (theta + 0.7) * 1.0 - (1.0 - policy.alpha_r)
     assert policy(near_ahead)[0, 0, 0] == pytest.approx(expected, abs=1e-6)  # k = 4: orbit
-    # The orbit law exceeds 1 when the estimate is behind: clipped to 1 (the public code does not).
+    # The orbit law exceeds 1 when the estimate is behind: not clipped, as in the public code.
     behind = obs_with(0.0, (-0.05, 0.001))
-    assert policy(behind)[0, 0, 0] == 1.0
+    theta = math.acos(np.float32(-0.05) / math.hypot(np.float32(-0.05), np.float32(0.001)))
+    unclipped = 0.4 * (theta + 0.7) * 1.0 - (1.0 - policy.alpha_r)
+    assert unclipped > 1.5 and policy(behind)[0, 0, 0] == pytest.approx(unclipped, abs=1e-6)
     # No estimate (slot exactly zero): -1, turning so the LS gets non-collinear points.
     assert policy(obs_with(0.0, (0.0, 0.0)))[0, 0, 0] == -1.0
     # reset(mask) restarts only the masked rows.
@@ -316,6 +331,45 @@ def test_reference_orbit_formula_and_state():
     assert policy.step_count.tolist() == [[0], [5]]
     assert policy.direction[0, 0] == -1.0
     assert policy(batch)[0, 0, 0] == -1.0  # row 0 is on its first call again
+
+
+def test_reference_orbit_before_the_first_estimate_and_its_clipped_version():
+    """Calls 2-3 have no estimate (slot zero): the public code's bang-bang branch steers toward
+    beta = atan2(0, 0) = 0, i.e. heading 0; the clipped version turns -1 instead. Heading south
+    (3 pi / 2): psi - beta > pi, so +1 and direction +1; heading north: -1; 0.5 rad: within pi/4, 0."""
+    cfg = TrackingConfig()
+
+    def no_estimate(heading):
+        o = np.zeros((1, 1, cfg.obs_dim), dtype=np.float32)
+        o[0, 0, 0:2] = 0.1, 0.2  # position
+        o[0, 0, 2:4] = math.cos(heading), math.sin(heading)  # velocity (paper layout, m/s)
+        return o
+
+    for heading, turn, direction in ((1.5 * math.pi, 1.0, 1.0), (0.5 * math.pi, -1.0, -1.0), (0.5, 0.0, -1.0)):
+        faithful, clipped = ReferenceOrbit(cfg), ReferenceOrbit(cfg, clipped=True)
+        for policy in (faithful, clipped):
+            policy.reset()
+            assert policy(no_estimate(heading))[0, 0, 0] == -1.0  # k = 1: -1 in both
+        assert faithful(no_estimate(heading))[0, 0, 0] == turn  # k = 2
+        assert faithful.direction[0, 0] == direction
+        assert clipped(no_estimate(heading))[0, 0, 0] == -1.0
+    # the clipped version also clips the orbit law; its flag keeps the env's clipping
+    assert faithful.clip_actions is False and clipped.clip_actions is True
+    with pytest.raises(ValueError, match=r"clipped=1 is invalid; allowed: True or False"):
+        ReferenceOrbit(cfg, clipped=1)
+
+
+def test_an_env_with_clip_actions_off_applies_the_unclipped_turn():
+    """The public env turns by 0.3 a for any a (reference section 1.4); ours clips unless told."""
+    headings = {}
+    for clip in (True, False):
+        venv = tracking_v0.vector_env(num_envs=2, autoreset=False, clip_actions=clip)
+        venv.reset(seed=0)
+        before = venv.world.state.heading.copy()
+        venv.step(np.array([[[1.5]], [[-0.5]]]))
+        headings[clip] = np.remainder(venv.world.state.heading - before + math.pi, 2 * math.pi) - math.pi
+    np.testing.assert_allclose(headings[True][:, 0], [0.3, -0.15])
+    np.testing.assert_allclose(headings[False][:, 0], [0.45, -0.15])
 
 
 def test_reference_orbit_reset_with_autoreset():
