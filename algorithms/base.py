@@ -16,6 +16,10 @@ section 3), with per-env auto-reset instead of the public code's "any env done s
 5. every ``log_every_episodes`` write a row of scalars (``algorithms.logger``) and call the callback;
 6. every ``checkpoint_every_episodes`` write a checkpoint.
 
+``learn`` drives ``learning``, a generator that runs steps 1-6 but yields each due update round for
+its caller to train: ``learn`` trains it at once, ``algorithms.seeds.SeedEnsemble`` trains the due
+rounds of several seeds' loops as one batched update.
+
 Resuming. A checkpoint holds the learner config (with ``env_id`` and ``env_kwargs``: the env it
 trains on, so ``load`` rebuilds exactly that env), networks, optimisers, log alpha, counters (with
 ``elapsed_s``, the wall seconds spent in ``learn`` over all sessions), every generator state
@@ -50,12 +54,13 @@ one.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
 import time
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -66,6 +71,7 @@ import torch
 from algorithms import checkpoint as ckpt
 from algorithms.logger import EpisodeStats, Progress, TrainLogger
 from algorithms.multiagent import MULTI_AGENT_MODES, TorchBatch, make_layout
+from algorithms.networks import FlatParameters
 from algorithms.schedules import BatchSizeSchedule
 
 DELAY_UNITS = ("gradient_step", "update_round")
@@ -276,10 +282,16 @@ def td_target(rewards: torch.Tensor, terminated: torch.Tensor, next_value: torch
     return torch.addcmul(rewards, 1.0 - terminated, next_value, value=gamma)
 
 
-def mse_per_head(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def mse_per_head(q: torch.Tensor, target: torch.Tensor, num_seeds: int = 1) -> torch.Tensor:
     """Critic loss: the MSE of each head ``q [heads, K, B]`` to ``target [K, B]``, summed over heads
-    and trackers (each head's gradient is that of its own MSE), in one fused kernel."""
-    return torch.nn.functional.mse_loss(q, target.expand_as(q), reduction="sum") / q.shape[-1]
+    and trackers (each head's gradient is that of its own MSE), in one fused kernel. With a seed axis
+    (``K = num_seeds x policies``, ``algorithms.seeds``) one loss per seed, ``[num_seeds]``, each
+    summed over that seed's heads and rows only: the same elementwise gradient, and no seed's loss
+    sees another's."""
+    if num_seeds == 1:
+        return torch.nn.functional.mse_loss(q, target.expand_as(q), reduction="sum") / q.shape[-1]
+    squared = torch.nn.functional.mse_loss(q, target.expand_as(q), reduction="none")
+    return squared.view(q.shape[0], num_seeds, -1).sum((0, 2)) / q.shape[-1]
 
 
 def _derived_seed(seed: int, *keys: int) -> int:
@@ -330,11 +342,16 @@ class OffPolicyLearner:
     name: ClassVar[str]
     config_class: ClassVar[type[OffPolicyConfig]]
 
-    def __init__(self, config: OffPolicyConfig | None = None, env=None, *, spec: EnvSpec | None = None):
+    def __init__(self, config: OffPolicyConfig | None = None, env=None, *, spec: EnvSpec | None = None, num_seeds: int = 1):
         config = self.config_class() if config is None else config
         if type(config) is not self.config_class:
             raise TypeError(f"{type(self).__name__} needs a {self.config_class.__name__}, got {type(config).__name__}")
+        if not is_int_at_least(num_seeds, 1) or (num_seeds > 1 and (spec is None or env is not None)):
+            raise ValueError(f"num_seeds={num_seeds!r} is invalid; allowed: 1, or an integer >= 2 with spec= and no env (an update engine)")
         self.config = config
+        # the seed axis: > 1 only for the update engine of a seed ensemble (algorithms.seeds), which
+        # holds num_seeds learners' networks as ensemble members and never acts or steps an env
+        self.num_seeds = num_seeds
         if config.torch_threads is not None:
             torch.set_num_threads(config.torch_threads)
         self.device = torch.device(config.device)
@@ -354,7 +371,7 @@ class OffPolicyLearner:
 
         # predict's actor output -> the env's action (a residual env's base path plus the correction)
         self.to_env_action = residual_composer(config.env_id, config.env_kwargs)
-        self.layout = make_layout(config.multi_agent, spec.num_agents, spec.obs_dim, spec.action_dim, self.device)
+        self.layout = make_layout(config.multi_agent, spec.num_agents, spec.obs_dim, spec.action_dim, self.device, num_seeds)
 
         # independent streams from the one seed: replay sampling, random-phase actions, exploration
         # noise (DDPG/TD3) or action samples (SAC), predict(deterministic=False), network
@@ -399,9 +416,21 @@ class OffPolicyLearner:
     def _optimizers(self) -> dict:
         raise NotImplementedError
 
+    def _flat_parameters(self) -> dict[str, tuple[FlatParameters, int]]:
+        """Every parameter buffer by name (networks, targets, SAC's log alpha) with its number of
+        head groups (a critic's ``num_q``, else 1): what a seed ensemble packs per seed."""
+        return {name: (net.flat, getattr(net, "num_q", 1)) for name, net in self._networks().items()}
+
     def _parameters(self) -> dict[str, torch.Tensor]:
-        """Every parameter buffer by name (networks, targets, SAC's log alpha): checked after each round."""
-        return {name: net.flat.data for name, net in self._networks().items()}
+        """Every parameter buffer's data by name: checked after each round."""
+        return {name: flat.data for name, (flat, _) in self._flat_parameters().items()}
+
+    def _seed_sum(self, per_member: torch.Tensor) -> torch.Tensor:
+        """A loss term per ensemble member ``[K]`` summed into the loss: a scalar, or with a seed axis
+        one loss per seed ``[num_seeds]`` (each seed's gradient is its own loss's)."""
+        if self.num_seeds == 1:
+            return per_member.sum()
+        return per_member.view(self.num_seeds, -1).sum(1)
 
     def _gradient_step(self, batch: TorchBatch, update_actor: bool) -> dict[str, torch.Tensor]:
         """One gradient step; returns the detached losses by name."""
@@ -410,9 +439,9 @@ class OffPolicyLearner:
     def _fit_critic(self, batch: TorchBatch, target: torch.Tensor) -> torch.Tensor:
         """One critic step on the TD ``target`` (every critic head regressed to it); the loss."""
         q = self.critic(batch.critic_input)
-        critic_loss = mse_per_head(q, target)
+        critic_loss = mse_per_head(q, target, self.num_seeds)
         self.critic_optim.zero_grad()
-        critic_loss.backward()
+        critic_loss.sum().backward()
         self.critic_optim.step()
         return critic_loss.detach()
 
@@ -512,6 +541,33 @@ class OffPolicyLearner:
         without ``resume`` it must not hold checkpoints from beyond this learner's episode count
         (another run's, which pruning would keep in place of this run's).
         """
+        rounds = self.learning(
+            total_episodes, callback, log_dir=log_dir, checkpoint_dir=checkpoint_dir, resume=resume,
+            progress_bar=progress_bar, on_message=on_message, should_stop=should_stop, on_checkpoint=on_checkpoint,
+        )  # fmt: skip
+        with contextlib.closing(rounds):  # an error in train() still closes the loop's logger
+            for gradient_steps, batch_size in rounds:
+                self.train(gradient_steps, batch_size)
+        return self
+
+    def learning(
+        self,
+        total_episodes: int,
+        callback: Callback | None = None,
+        *,
+        log_dir: str | os.PathLike | None = None,
+        checkpoint_dir: str | os.PathLike | None = None,
+        resume: bool = False,
+        progress_bar: bool | Progress = False,
+        on_message: Callable[[str], Any] | None = None,
+        should_stop: Callable[[OffPolicyLearner], bool] | None = None,
+        on_checkpoint: Callable[[OffPolicyLearner, Path], Any] | None = None,
+    ) -> Iterator[tuple[int, int]]:
+        """``learn`` as a generator: it does everything ``learn`` does except the gradient steps, and
+        yields ``(gradient_steps, batch_size)`` whenever an update round is due, expecting the caller
+        to have trained that round (``train``) when it asks for the next item. ``learn`` trains
+        each round itself; ``algorithms.seeds.SeedEnsemble`` drives several learners' loops and
+        trains their rounds together."""
         if not is_int_at_least(total_episodes, 1):
             raise ValueError(f"total_episodes={total_episodes!r} is invalid; allowed: an integer >= 1")
         if resume and checkpoint_dir is None:
@@ -566,7 +622,7 @@ class OffPolicyLearner:
                 logger.progress(finished, self.num_episodes, self.elapsed_s)
                 if not finished:
                     continue
-                self._run_due_updates()
+                yield from self._due_rounds()
                 stop = False
                 if self.num_episodes // cfg.log_every_episodes > self._log_index:
                     self._log_index = self.num_episodes // cfg.log_every_episodes
@@ -583,7 +639,6 @@ class OffPolicyLearner:
         finally:
             self._elapsed_s, self._learn_started = self.elapsed_s, None
             logger.close()
-        return self
 
     def check_resume(self, checkpoint_dir: str | os.PathLike) -> Path | None:
         """The checkpoint ``learn(resume=True)`` would continue from, or None if the folder holds
@@ -620,15 +675,16 @@ class OffPolicyLearner:
             return self.action_rng.uniform(-1.0, 1.0, (obs.shape[0], obs.shape[1], self.spec.action_dim)).astype(np.float32)
         return self._act(obs, "explore")
 
-    def _run_due_updates(self) -> None:
-        """One round of ``updates_per_round`` steps per multiple of ``update_every_episodes`` passed."""
+    def _due_rounds(self) -> Iterator[tuple[int, int]]:
+        """One round of ``updates_per_round`` steps per multiple of ``update_every_episodes`` passed,
+        as ``(gradient_steps, batch_size)`` for the caller to train."""
         cfg = self.config
         due = self.num_episodes // cfg.update_every_episodes
         while self._rounds_accounted < due:
             self._rounds_accounted += 1
             batch_size = cfg.batch_size(self.num_episodes)
             if len(self.replay_buffer) >= batch_size:
-                self.train(cfg.updates_per_round, batch_size)
+                yield cfg.updates_per_round, batch_size
 
     def train(self, gradient_steps: int, batch_size: int | None = None) -> None:
         """One update round: ``gradient_steps`` gradient steps on fresh batches from the replay buffer.
@@ -641,8 +697,13 @@ class OffPolicyLearner:
             raise ValueError(f"gradient_steps={gradient_steps!r} is invalid; allowed: an integer >= 1")
         if batch_size is not None and not is_int_at_least(batch_size, 1):
             raise ValueError(f"batch_size={batch_size!r} is invalid; allowed: an integer >= 1 or None (the schedule's)")
+        batch_size = self.config.batch_size(self.num_episodes) if batch_size is None else batch_size
+        self._accumulate_losses(self._train_round(gradient_steps, batch_size))
+
+    def _train_round(self, gradient_steps: int, batch_size: int) -> dict[str, list[tuple[int, torch.Tensor]]]:
+        """``train`` without the checks and the loss bookkeeping: the round's losses by name, each a
+        list of ``(gradient step, loss)`` (a loss is ``[num_seeds]`` with a seed axis)."""
         cfg = self.config
-        batch_size = cfg.batch_size(self.num_episodes) if batch_size is None else batch_size
         per_round = cfg.delay_unit == "update_round"
         actor_round = self.num_rounds % cfg.policy_delay == 0
         losses: dict[str, list[tuple[int, torch.Tensor]]] = {}
@@ -657,7 +718,7 @@ class OffPolicyLearner:
         if per_round:
             self._update_targets()
         self.num_rounds += 1
-        self._accumulate_losses(losses)
+        return losses
 
     def _accumulate_losses(self, losses: dict[str, list[tuple[int, torch.Tensor]]]) -> None:
         """Check the round's losses and the networks' parameters (one host sync per round) and add

@@ -126,11 +126,11 @@ class DDPG(EntityLearnerMixin, OffPolicyLearner):
         if update_actor:
             actions = self.actor(batch.actor_obs)
             q_pi = self.critic(layout.actor_critic_input(batch.critic_obs, actions), detach_params=True)[0]
-            actor_loss = -q_pi.mean(-1).sum()
+            actor_loss = -self._seed_sum(q_pi.mean(-1))
             if cfg.actor_action_l2:
-                actor_loss = actor_loss + cfg.actor_action_l2 * actions.square().mean((-2, -1)).sum()
+                actor_loss = actor_loss + cfg.actor_action_l2 * self._seed_sum(actions.square().mean((-2, -1)))
             self.actor_optim.zero_grad()
-            actor_loss.backward()
+            actor_loss.sum().backward()
             self.actor_optim.step()
             losses["actor_loss"] = actor_loss.detach()
         return losses

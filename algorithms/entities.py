@@ -315,7 +315,8 @@ class EntityLearnerMixin:
         layout = resolve_entity_layout(self.env, self.config, self.spec)
         self.train_entity_layout = self.entity_layout = layout
         spec = self.spec
-        self.layout = EntitySharedLayout(spec.num_agents, spec.obs_dim, spec.action_dim)
+        if self.num_seeds == 1:  # a seed ensemble's update engine keeps its seed-stacked layout (it never acts)
+            self.layout = EntitySharedLayout(spec.num_agents, spec.obs_dim, spec.action_dim)
         return layout
 
     def set_entity_layout(self, layout) -> EntityLayout | None:
@@ -355,9 +356,9 @@ class EntityLearnerMixin:
                 f"{self.train_entity_layout.describe()}: set_entity_layout(learner.train_entity_layout) first"
             )
 
-    def learn(self, *args, **kwargs):
+    def learning(self, *args, **kwargs):
         self._require_train_layout()
-        return super().learn(*args, **kwargs)
+        return super().learning(*args, **kwargs)
 
     def train(self, *args, **kwargs) -> None:
         self._require_train_layout()

@@ -18,12 +18,17 @@ actor tensors are ``[K, batch, ...]``, rewards and flags ``[K, batch]``, critic 
 
 Both layouts put a row's observations before its actions in the critic's input, the order of the
 replay table's columns, so the critic input on stored actions is a view of the sampled rows.
+
+``SeedStackedLayout`` is the seed axis (``algorithms.seeds``): S learners of the shared layout side
+by side, seed s's policy being ensemble member s, so ``K = S`` and a batch is S independent
+batches, one from each seed's own replay buffer, stacked.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from algorithms.buffer import ReplayBuffer
@@ -138,6 +143,41 @@ class CentralisedLayout:
         return actions.swapaxes(0, 1)
 
 
+class SeedStackedLayout:
+    """The shared layout of ``num_seeds`` learners stacked on the ensemble axis (K = num_seeds):
+    ``buffers`` (set by the seed ensemble before each round) are the seeds' own replay buffers, and
+    each gradient step samples every one of them with its own generator, as that seed alone would."""
+
+    def __init__(self, layout: SharedLayout, num_seeds: int):
+        self.layout, self.num_seeds = layout, num_seeds
+        self.num_agents, self.obs_dim, self.action_dim = layout.num_agents, layout.obs_dim, layout.action_dim
+        self.num_policies = num_seeds * layout.num_policies
+        self.critic_in_dim = layout.critic_in_dim
+        self.buffers: list[ReplayBuffer] = []
+
+    def make_buffer(self, capacity: int, seed) -> None:
+        """None: the stacked layout reads the seeds' buffers."""
+        return None
+
+    def sample(self, buffer: None, batch_size: int, device: torch.device) -> TorchBatch:
+        """One batch of ``batch_size`` rows from each seed's buffer, fields ``[S, batch, ...]`` on ``device``."""
+        rows = torch.from_numpy(np.stack([b.sample_rows(batch_size) for b in self.buffers]))
+        if device.type != "cpu":
+            rows = rows.to(device)
+        flat = rows.view(self.num_seeds * batch_size, -1)
+        obs, _, rewards, next_obs, terminated, _ = (
+            field.reshape(self.num_seeds, batch_size, *field.shape[1:]) for field in self.buffers[0].views(flat)
+        )
+        return TorchBatch(obs, next_obs, obs, next_obs, rows[..., : self.critic_in_dim], rewards, terminated)
+
+    def critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``[S, B, obs], [S, B, act] -> [S, B, obs + act]``: seed s's critics see seed s's rows."""
+        return torch.cat((critic_obs, actions), dim=-1)
+
+    def actor_critic_input(self, critic_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.critic_input(critic_obs, actions)
+
+
 def _sample(buffer: ReplayBuffer, batch_size: int, device: torch.device) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """Sampled rows as one tensor on ``device`` (a single transfer) and the buffer's fields as views of it."""
     rows = torch.from_numpy(buffer.sample_rows(batch_size))
@@ -146,9 +186,15 @@ def _sample(buffer: ReplayBuffer, batch_size: int, device: torch.device) -> tupl
     return rows, buffer.views(rows)
 
 
-def make_layout(mode: str, num_agents: int, obs_dim: int, action_dim: int, device: torch.device | str = "cpu"):
+def make_layout(
+    mode: str, num_agents: int, obs_dim: int, action_dim: int, device: torch.device | str = "cpu", num_seeds: int = 1,
+):  # fmt: skip
+    """The layout of ``mode``; with ``num_seeds > 1`` that many shared-layout learners stacked."""
+    if num_seeds > 1 and mode != "shared":
+        raise ValueError(f"multi_agent={mode!r} cannot be trained as a seed ensemble; allowed: 'shared'")
     if mode == "shared":
-        return SharedLayout(num_agents, obs_dim, action_dim)
+        layout = SharedLayout(num_agents, obs_dim, action_dim)
+        return layout if num_seeds == 1 else SeedStackedLayout(layout, num_seeds)
     if mode == "centralised":
         return CentralisedLayout(num_agents, obs_dim, action_dim, torch.device(device))
     raise ValueError(f"unknown multi_agent mode {mode!r}; allowed: {', '.join(MULTI_AGENT_MODES)}")

@@ -149,6 +149,16 @@ def numpy_mlp(layers: list[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.
     return x
 
 
+def standard_normal(shape, generator, device: torch.device | str = "cpu") -> torch.Tensor:
+    """N(0, 1) noise of ``shape`` from ``generator``, or from a list of generators, one per equal
+    slice of the leading (member) axis: a seed ensemble's engine draws each seed's slice from that
+    seed's own generator, the numbers the seed alone would draw (``algorithms.seeds``)."""
+    if isinstance(generator, (list, tuple)):
+        part = (shape[0] // len(generator), *shape[1:])
+        return torch.cat([torch.randn(part, generator=g, device=device) for g in generator])
+    return torch.randn(shape, generator=generator, device=device)
+
+
 def squashed_gaussian_action(out: np.ndarray, action_dim: int, rng: np.random.Generator | None) -> np.ndarray:
     """Actions from a Gaussian actor's raw output ``[..., 2 * action_dim]`` (mean, log-std) in
     numpy: tanh(mean) without ``rng``, else a sample tanh(mean + std * noise)."""
@@ -229,15 +239,16 @@ class SquashedGaussianActor(_Network):
         mean, log_std = out.split(self.action_dim, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, obs: torch.Tensor, generator=None) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised sample and its log-probability: ``([E, batch, action_dim], [E, batch])``.
 
         log pi(a) = log N(u) - sum log(1 - tanh(u)^2), u = mean + std * noise, expanded as
         sum(-noise^2 / 2 - log 2pi / 2 - 2 log 2) + sum(2 (u + softplus(-2u)) - log std): the first
         sum is a constant for autograd (the same value as ``gaussian_log_prob(noise, log_std) -
-        tanh_log_det_jacobian(u)``; see the tests)."""
+        tanh_log_det_jacobian(u)``; see the tests). ``generator``: a ``torch.Generator``, or one per
+        seed of a seed ensemble (``standard_normal``)."""
         mean, log_std = self(obs)
-        noise = torch.randn(mean.shape, generator=generator, device=mean.device)
+        noise = standard_normal(mean.shape, generator, mean.device)
         pre_tanh = torch.addcmul(mean, log_std.exp(), noise)
         constant = (noise.square() * -0.5 - (_HALF_LOG_2PI + 2.0 * _LOG_2)).sum(-1)
         log_prob = (2.0 * (pre_tanh + nn.functional.softplus(-2.0 * pre_tanh)) - log_std).sum(-1) + constant

@@ -14,7 +14,12 @@ from algorithms.networks import FlatParameters
 
 
 class FlatAdam:
-    """Adam (Kingma & Ba 2015) over one ``FlatParameters`` buffer, with optional global-norm clipping."""
+    """Adam (Kingma & Ba 2015) over one ``FlatParameters`` buffer, with optional global-norm clipping.
+
+    ``seed_positions`` (``[seeds, P]``, set by ``algorithms.seeds`` on a seed ensemble's engine):
+    where each seed's ``P`` parameters lie in the buffer, in that seed's own order. Clipping then
+    takes each seed's norm over its own gradients, so no seed's step depends on another's.
+    """
 
     def __init__(
         self,
@@ -32,6 +37,7 @@ class FlatAdam:
         self.exp_avg = torch.zeros_like(params.data)
         self.exp_avg_sq = torch.zeros_like(params.data)
         self.step_count = 0
+        self.seed_positions: torch.Tensor | None = None
 
     def zero_grad(self) -> None:
         self.params.zero_grad()
@@ -39,10 +45,14 @@ class FlatAdam:
     def step(self) -> None:
         """One Adam update from the gradients accumulated in ``params.grad``."""
         grad = self.params.grad
-        if self.max_grad_norm is not None:
+        if self.max_grad_norm is not None and self.seed_positions is None:
             # clip_grad_norm_'s rule: scale by max_norm / (norm + 1e-6) when that is below 1.
             scale = (self.max_grad_norm / (grad.norm() + 1e-6)).clamp_(max=1.0)
             grad.mul_(scale)
+        elif self.max_grad_norm is not None:
+            per_seed = grad[self.seed_positions]  # [seeds, P], each row in its seed's order
+            scale = (self.max_grad_norm / (per_seed.norm(dim=1, keepdim=True) + 1e-6)).clamp_(max=1.0)
+            grad.index_copy_(0, self.seed_positions.view(-1), (per_seed * scale).view(-1))
         self.step_count += 1
         self.exp_avg.lerp_(grad, 1.0 - self.beta1)
         self.exp_avg_sq.mul_(self.beta2).addcmul_(grad, grad, value=1.0 - self.beta2)

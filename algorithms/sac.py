@@ -111,8 +111,8 @@ class SAC(EntityLearnerMixin, OffPolicyLearner):
     def _networks(self):
         return {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target}
 
-    def _parameters(self):
-        return {**super()._parameters(), "log_alpha": self.log_alpha.data}
+    def _flat_parameters(self):
+        return {**super()._flat_parameters(), "log_alpha": (self.log_alpha, 1)}
 
     def _optimizers(self):
         optimizers = {"actor": self.actor_optim, "critic": self.critic_optim}
@@ -146,9 +146,9 @@ class SAC(EntityLearnerMixin, OffPolicyLearner):
 
         if update_actor:
             q_pi = self.critic(layout.actor_critic_input(batch.critic_obs, actions), detach_params=True).amin(0)
-            actor_loss = (alpha * log_prob - q_pi).mean(-1).sum()
+            actor_loss = self._seed_sum((alpha * log_prob - q_pi).mean(-1))
             self.actor_optim.zero_grad()
-            actor_loss.backward()
+            actor_loss.sum().backward()
             self.actor_optim.step()
             losses["actor_loss"] = actor_loss.detach()
             if self.alpha_optim is not None:
@@ -156,7 +156,7 @@ class SAC(EntityLearnerMixin, OffPolicyLearner):
                 # gradient -mean(log pi + target_entropy) is written directly (no autograd graph)
                 gap = (log_prob.detach() + self.target_entropy).mean(-1)
                 self.log_alpha.grad.copy_(-gap)
-                losses["alpha_loss"] = -(self.log_alpha.data * gap).sum()
+                losses["alpha_loss"] = -self._seed_sum(self.log_alpha.data * gap)
                 self.alpha_optim.step()
         return losses
 

@@ -25,6 +25,7 @@ import torch
 
 from algorithms.base import check_float
 from algorithms.ddpg import DDPG, DDPGConfig
+from algorithms.networks import standard_normal
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,7 @@ class TD3(DDPG):
     def target_policy_noise(self, shape: torch.Size) -> torch.Tensor:
         """clip(N(0, target_policy_noise^2), -target_noise_clip, target_noise_clip)."""
         cfg = self.config
-        noise = torch.randn(shape, generator=self.torch_generator, device=self.device) * cfg.target_policy_noise
+        noise = standard_normal(shape, self.torch_generator, self.device) * cfg.target_policy_noise
         return noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
 
     def _target_actions(self, next_obs: torch.Tensor) -> torch.Tensor:

@@ -9,6 +9,7 @@ exits with status 2; set ``ROSTRACK_DEBUG=1`` to get the traceback instead.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -132,25 +133,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("sweep", help="many training runs: seeds x grid, in a process pool (or Ray)", description="Train one run per (seed, grid point); each run is `rostrack train` with --set overrides. Writes <out-dir>/<name>-sweep/sweep.md with the final evaluations.")
+    p = sub.add_parser("sweep", help="many training runs: seeds x grid; the seeds of a grid point as seed ensembles, one batched update each (or a process pool, or Ray)", description="Train one run per (seed, grid point); each run is `rostrack train` with --set overrides, in its own run folder. By default the seeds of each grid point train as one seed ensemble (one process, one batched update for all its seeds), the ensembles in parallel worker processes (a grid point's seeds are dealt out over the workers when there are fewer points than workers). Writes <out-dir>/<name>-sweep/sweep.md with the final evaluations.")
     p.add_argument("config")
     p.add_argument("--seeds", default="1", help="seeds: 1..5, 1,3,7 or 4 (default 1)")
     p.add_argument("--grid", action="append", default=[], metavar="SECTION.KEY=V1,V2", help="a grid axis, repeatable (the grid is their product)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    p.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU count)")
-    p.add_argument("--backend", choices=("process", "ray"), default="process", help="process pool (default) or Ray (optional extra: pip install 'rostrack[ray]')")
+    p.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
+    p.add_argument("--backend", choices=("ensemble", "process", "ray"), default="ensemble", help="ensemble (default): a grid point's seeds as seed ensembles, one process and one batched update each; process: one run per process; ray: one run per Ray task, for many machines (optional extra: pip install 'rostrack[ray]')")
+    p.add_argument("--resume", action="store_true", help="continue every run of the sweep from its newest checkpoint (after a kill)")
     p.add_argument("--out-dir", default=None, help="parent folder of the run folders (default: [run] out_dir)")
     p.add_argument("--overwrite", action="store_true", help="replace existing run folders")
     p.add_argument("--dry-run", action="store_true", help="print the runs and exit")
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("bench", help="environment and learner throughput tables; `bench learn`: wall time to a good policy", description="`rostrack bench`: env-steps/s of the PettingZoo and vector envs and learner updates/s. `rostrack bench learn`: train a config (default: fast) and evaluate it every few minutes of training wall time against the predefined path on paired states.")
-    p.add_argument("what", nargs="?", choices=("throughput", "learn", "estimators", "tracking"), default="throughput", help="throughput tables (default), the learning-speed table, estimator speed (`estimators`: env-steps/s per estimator and particle count, and the particles-vs-error curve), or moving-target accuracy (`tracking`)")
-    p.add_argument("--config", default="fast", help="bench learn: the run config to train (default fast)")
+    p.add_argument("what", nargs="?", choices=("throughput", "learn", "estimators", "tracking", "seeds"), default="throughput", help="throughput tables (default), the learning-speed table, estimator speed (`estimators`: env-steps/s per estimator and particle count, and the particles-vs-error curve), moving-target accuracy (`tracking`), or the wall time of --num-seeds seeds as one ensemble against one seed (`seeds`)")
+    p.add_argument("--config", default=None, help="bench learn: the run config to train (default fast); bench seeds: the config (default quick)")
+    p.add_argument("--num-seeds", type=int, default=8, help="bench seeds: seeds in the ensemble (default 8)")
+    p.add_argument("--repeats", type=int, default=2, help="bench seeds: timings of each, in turns; the fastest counts (default 2)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="bench learn: override a config value; bench tracking: an env.KEY=VALUE override of every row's env (repeatable)")
     p.add_argument("--minutes", type=float, default=30.0, help="bench learn: training wall-time budget (default 30)")
     p.add_argument("--eval-every", type=float, default=5.0, help="bench learn: minutes of training between evaluations (default 5)")
-    p.add_argument("--episodes", type=int, default=None, help="evaluation episodes (bench learn: default 100; tracking: 1000; estimators' particle curve: 300)")
+    p.add_argument("--episodes", type=int, default=None, help="evaluation episodes (bench learn: default 100; tracking: 1000; estimators' particle curve: 300); bench seeds: training episodes per seed (default 300)")
     p.add_argument("--presets", default="static,easy,medium,hard,expert", help="bench tracking: comma-separated target presets ('static' for none)")
     p.add_argument("--estimators", default="ls,ekf,pf", help="bench tracking: comma-separated estimators")
     p.add_argument("--paths", default="predefined", help="bench tracking: comma-separated policies: baselines, shipped policies or run folders")
@@ -173,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--study-episodes", type=int, default=None, help="episodes per cell of the loop-radius study (default: min(episodes, 50))")
     p.add_argument("--workers", type=int, default=None, help="parallel training runs with --retrain (default: CPU count)")
     p.add_argument("--beyond-episodes", type=int, default=1000, help="paired episodes per population of the 'beyond the paper' part (moving targets, teams; default 1000; 0 skips it)")
+    p.add_argument("--large-episodes", type=int, default=1000, help="paired episodes of the large set on which every claim's comparison is also made (default 1000; smaller only for a quick test)")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("plot", help="draw one of the paper's figures", description="Draw one figure (PNG and SVG).")
@@ -266,18 +271,23 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from experiments import compare, reporting
-    from experiments.paths import ensure_parent_writable, prepare_output_dir
+    from experiments.paths import ensure_parent_writable
 
     _eval_common(args)
     save = ensure_parent_writable(args.save_errors, "--save-errors file") if args.save_errors else None
     if save is not None and save.suffix != ".npy":
         raise UserError(f"--save-errors {save}: expected a .npy path")
-    out = prepare_output_dir(args.out, overwrite=args.overwrite) if args.out else None
-    summary = compare.compare(
-        [args.policy], out, config_path=args.config, overrides=args.sets, episodes=args.episodes,
-        steps=args.steps, seed=args.seed, reference=_reference(args.reference),
-        reps=args.bootstrap_reps, record=1 if out else 0, title=f"Evaluation of {args.policy}", progress=_info,
-    )
+    out = Path(args.out) if args.out else None
+    # As `compare`: --out is written into a hidden folder beside it and renamed into place at the
+    # end, so an interrupted evaluation leaves nothing half-written that blocks the retry.
+    staged = compare.staged_output_dir(out, overwrite=args.overwrite, what="--out folder") if out else contextlib.nullcontext()
+    with staged as staging:
+        summary = compare.compare(
+            [args.policy], staging, config_path=args.config, overrides=args.sets, episodes=args.episodes,
+            steps=args.steps, seed=args.seed, reference=_reference(args.reference),
+            reps=args.bootstrap_reps, record=1 if out else 0, title=f"Evaluation of {args.policy}", progress=_info,
+            final_dir=out,
+        )
     results = summary.pop("_results")
     target = results[0]
     if save is not None:
@@ -352,6 +362,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     result = sweep.run_sweep(
         args.config, seeds=seeds, grid=args.grid, overrides=args.sets, workers=args.workers,
         backend=args.backend, out_dir=args.out_dir, overwrite=args.overwrite, dry_run=args.dry_run, progress=_info,
+        resume=args.resume,
     )
     if result.get("report"):
         print(result["report"])
@@ -391,7 +402,7 @@ def _bench_tracking(args: argparse.Namespace) -> str:
     if args.what == "estimators":
         quick = args.quick
         speed = tracking_bench.speed_table(0.05 if quick else 1.0, (64,) if quick else tracking_bench.SPEED_BATCHES, (250, 1000) if quick else tracking_bench.PARTICLE_COUNTS)
-        print(speed, flush=True)
+        _info(speed)
         curve = tracking_bench.particle_curve((250, 1000) if quick else tracking_bench.PARTICLE_COUNTS, episodes=args.episodes or (20 if quick else 300), min_time_s=0.05 if quick else 1.0)
         return f"## Estimator speed\n\n{speed}\n## Particles vs error vs speed\n\n{curve}"
     presets = _choices(args.presets, "--presets", ("static", *TARGET_PRESETS))
@@ -427,9 +438,32 @@ def _bench_tracking(args: argparse.Namespace) -> str:
     table, _ = tracking_bench.accuracy_table(
         [None if p == "static" else p for p in presets], estimators, paths, populations,
         episodes=args.episodes or 1000, range_noise_m=args.noise_m, overrides=overrides, reference=reference,
+        on_row=_info,
     )  # fmt: skip
     sets = "".join(f" --set '{item}'" for item in args.set) + (f" --reference {args.reference}" if args.reference else "")
     return f"## Moving-target accuracy\n\nCommand: `rostrack bench tracking --presets {args.presets} --estimators {args.estimators} --paths {args.paths} --populations {args.populations} --noise-m {args.noise_m:g} --episodes {args.episodes or 1000}{sets}`.\n\n{table}"
+
+
+def _bench_seeds(args: argparse.Namespace) -> str:
+    """`bench seeds` (experiments.seed_bench): --num-seeds seeds as one ensemble against one seed."""
+    from experiments import seed_bench
+    from experiments.config import load_config
+
+    episodes = 300 if args.episodes is None else args.episodes
+    if args.num_seeds < 2:
+        raise UserError(f"--num-seeds={args.num_seeds} is invalid; allowed: an integer >= 2")
+    _positive("--episodes", episodes)
+    _positive("--repeats", args.repeats)
+    config = args.config or "quick"
+    cfg = load_config(config, overrides=args.set)
+    table, numbers = seed_bench.run(cfg, args.num_seeds, episodes, args.repeats)
+    sets = "".join(f" --set {item}" for item in args.set)
+    text = (
+        f"## Seeds as an ensemble axis\n\nCommand: `rostrack bench seeds --config {config} --num-seeds {args.num_seeds} "
+        f"--episodes {episodes} --repeats {args.repeats}{sets}`.\n\n{table}\n"
+    )
+    print(text)
+    return text
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -446,10 +480,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         if not (0 < args.minutes < math.inf and 0 < args.eval_every < math.inf) or args.episodes < 1:
             raise UserError("--minutes and --eval-every must be finite numbers > 0 and --episodes an integer >= 1")
-        cfg = load_config(args.config, overrides=args.set)
+        cfg = load_config(args.config or "fast", overrides=args.set)
         text = learning_bench.run(cfg, args.minutes, args.eval_every, episodes=args.episodes or 100, learners=args.learner, save_dir=args.save_dir)
     elif args.what in ("estimators", "tracking"):
         text = _bench_tracking(args)
+        print(text)  # the rows went to stderr as they were measured; here every table, comparisons included
+    elif args.what == "seeds":
+        text = _bench_seeds(args)
     else:
         text = bench.run_bench(quick=args.quick, learners=not args.no_learners)
         print(text)  # bench learn prints its rows as they are measured
@@ -463,12 +500,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     _positive("--episodes", args.episodes)
     _positive("--bootstrap-reps", args.bootstrap_reps)
+    _positive("--large-episodes", args.large_episodes)
     if args.beyond_episodes < 0:
         raise UserError(f"--beyond-episodes={args.beyond_episodes} is invalid; allowed: an integer >= 0 (0 skips the part)")
     report = reproduce.reproduce(
         out=args.out, episodes=args.episodes, overwrite=args.overwrite, retrain=args.retrain,
         reps=args.bootstrap_reps, study_episodes=args.study_episodes, workers=args.workers, progress=_info,
-        beyond_episodes=args.beyond_episodes,
+        beyond_episodes=args.beyond_episodes, large_episodes=args.large_episodes,
     )
     import json
     from pathlib import Path

@@ -3,10 +3,20 @@
 Each run is exactly ``rostrack train CONFIG --set ... --set run.seed=S --set run.name=NAME``; the
 runs go to ``<out_dir>/<name>-<grid>-s<seed>/`` and the sweep's table to
 ``<out_dir>/<name>-sweep/sweep.md`` (and ``sweep.json``). Every config is validated before anything
-starts. Backends: ``process`` (default), a ``concurrent.futures.ProcessPoolExecutor`` with the
-spawn start method (torch and fork do not mix); ``ray`` (``pip install 'rostrack[ray]'``), one
-task per run, for when one machine is not enough (``ray.init(address="auto")`` joins a running
-cluster if ``RAY_ADDRESS`` is set, else starts a local one).
+starts. Backends:
+
+- ``ensemble`` (default): the seeds of one grid point train in one process as one seed ensemble
+  (``algorithms.seeds``: each seed its own learner, env batch, replay buffer, logs and checkpoints,
+  one batched update per round; ``training.train_seed_ensemble``), the grid points in a pool of
+  spawned processes (with fewer grid points than workers, a point's seeds split over several
+  ensembles: ``--seeds 1..8 --workers 2`` trains seeds 1, 3, 5, 7 and 2, 4, 6, 8). Each run folder is the one ``rostrack train`` writes, so ``evaluate``,
+  ``ship`` and ``train --resume`` take it; ``sweep --resume`` resumes every run of the sweep.
+  A config with ``multi_agent = "centralised"`` cannot be stacked and runs as ``process``.
+- ``process``: one run per process, a ``concurrent.futures.ProcessPoolExecutor`` with the spawn
+  start method (torch and fork do not mix);
+- ``ray`` (``pip install 'rostrack[ray]'``), one task per run, for when one machine is not enough
+  (``ray.init(address="auto")`` joins a running cluster if ``RAY_ADDRESS`` is set, else starts a
+  local one).
 """
 
 from __future__ import annotations
@@ -23,6 +33,8 @@ import numpy as np
 
 from experiments.config import ConfigError, load_config, parse_override, train_command
 from experiments.errors import UserError
+
+BACKENDS = ("ensemble", "process", "ray")
 
 
 def parse_grid(items: Sequence[str]) -> list[tuple[str, list[str]]]:
@@ -67,7 +79,7 @@ def plan(config: str, seeds: Sequence[int], grid: Sequence[str], overrides: Sequ
     return runs
 
 
-def train_job(config: str, sets: Sequence[str], out_dir: str | None, overwrite: bool) -> dict[str, Any]:
+def train_job(config: str, sets: Sequence[str], out_dir: str | None, overwrite: bool, resume: bool = False) -> dict[str, Any]:
     """One run in a worker process; returns the final evaluation summary (no exceptions escape)."""
     start = time.perf_counter()
     try:
@@ -76,7 +88,7 @@ def train_job(config: str, sets: Sequence[str], out_dir: str | None, overwrite: 
         cfg = load_config(config, sets)
         if out_dir:
             cfg = cfg.replace_sections(run={"out_dir": out_dir})
-        result = training.train_run(cfg, overwrite=overwrite, progress=None, command=train_command(config, sets))
+        result = training.train_run(cfg, resume=resume, overwrite=overwrite, progress=None, command=train_command(config, sets))
         return {"ok": True, "run_dir": result["run_dir"], "final": result.get("final_eval"), "wall_s": time.perf_counter() - start}
     except UserError as exc:
         return {"ok": False, "error": str(exc), "wall_s": time.perf_counter() - start}
@@ -84,16 +96,36 @@ def train_job(config: str, sets: Sequence[str], out_dir: str | None, overwrite: 
         return {"ok": False, "error": f"{type(exc).__name__}: {exc}", "wall_s": time.perf_counter() - start}
 
 
+def ensemble_job(config: str, sets_per_seed: Sequence[Sequence[str]], out_dir: str | None, overwrite: bool, resume: bool = False) -> list[dict[str, Any]]:
+    """The runs of one grid point (they differ in seed and name only) as one seed ensemble in a
+    worker process; one result per run, as ``train_job`` returns it (no exceptions escape)."""
+    start = time.perf_counter()
+    try:
+        from experiments import training
+
+        cfgs = [load_config(config, sets) for sets in sets_per_seed]
+        if out_dir:
+            cfgs = [cfg.replace_sections(run={"out_dir": out_dir}) for cfg in cfgs]
+        commands = [train_command(config, sets) for sets in sets_per_seed]
+        results = training.train_seed_ensemble(cfgs, resume=resume, overwrite=overwrite, commands=commands)
+    except UserError as exc:
+        results = [{"ok": False, "error": str(exc)}] * len(sets_per_seed)
+    except Exception as exc:  # report the crashed runs in the table instead of losing the other grid points
+        results = [{"ok": False, "error": f"{type(exc).__name__}: {exc}"}] * len(sets_per_seed)
+    wall_s = time.perf_counter() - start
+    return [{**result, "wall_s": wall_s} for result in results]
+
+
 def run_in_processes(
     jobs: Sequence[tuple[str, str, Sequence[str]]], out_dir: str | None, overwrite: bool, workers: int,
-    progress: Callable[[str], None] | None,
+    progress: Callable[[str], None] | None, resume: bool = False,
 ) -> list[dict[str, Any]]:
     """``train_job`` for each ``(name, config, sets)`` in a pool of spawned processes; the results
     in job order (used by ``sweep`` and by ``rostrack reproduce --retrain``)."""
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(train_job, config, sets, out_dir, overwrite): i for i, (_, config, sets) in enumerate(jobs)}
+        futures = {pool.submit(train_job, config, sets, out_dir, overwrite, resume): i for i, (_, config, sets) in enumerate(jobs)}
         for future in as_completed(futures):
             i = futures[future]
             results[i] = future.result()
@@ -103,7 +135,42 @@ def run_in_processes(
     return results  # type: ignore[return-value]
 
 
-def _run_ray(runs, config, out_dir, overwrite, progress) -> list[dict[str, Any]]:
+def ensembles(runs: Sequence[dict[str, Any]], workers: int) -> list[list[int]]:
+    """The indices into ``runs`` that train together: one ensemble per grid point, or with fewer
+    grid points than ``workers`` each point's seeds dealt out to ``workers // points`` ensembles,
+    so that every worker trains."""
+    points: dict[str, list[int]] = {}
+    for i, run in enumerate(runs):
+        points.setdefault(repr(sorted(run["grid"].items())), []).append(i)
+    share = max(1, workers // len(points))
+    return [members[j :: min(share, len(members))] for members in points.values() for j in range(min(share, len(members)))]
+
+
+def run_ensembles(
+    runs: Sequence[dict[str, Any]], config: str, out_dir: str | None, overwrite: bool, workers: int,
+    progress: Callable[[str], None] | None, resume: bool = False,
+) -> list[dict[str, Any]]:
+    """``ensemble_job`` per ensemble of ``ensembles(runs, workers)`` in a pool of spawned
+    processes; one result per run, in the order of ``runs``."""
+    jobs = ensembles(runs, workers)
+    results: list[dict[str, Any] | None] = [None] * len(runs)
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+        futures = {
+            pool.submit(ensemble_job, config, [runs[i]["sets"] for i in members], out_dir, overwrite, resume): members
+            for members in jobs
+        }  # fmt: skip
+        for future in as_completed(futures):
+            members = futures[future]
+            for i, result in zip(members, future.result()):
+                results[i] = result
+                if progress:
+                    status = "done" if result["ok"] else "FAILED: " + result["error"]
+                    progress(f"[{sum(r is not None for r in results)}/{len(runs)}] {runs[i]['name']}: {status} ({result['wall_s']:.0f} s, with its {len(members)} seeds)")
+    return results  # type: ignore[return-value]
+
+
+def _run_ray(runs, config, out_dir, overwrite, progress, resume: bool = False) -> list[dict[str, Any]]:
     try:
         import ray
     except ImportError:
@@ -111,7 +178,7 @@ def _run_ray(runs, config, out_dir, overwrite, progress) -> list[dict[str, Any]]
     if not ray.is_initialized():
         ray.init(address=os.environ.get("RAY_ADDRESS") or None, ignore_reinit_error=True)
     remote = ray.remote(num_cpus=1)(train_job)
-    refs = [remote.remote(config, r["sets"], out_dir, overwrite) for r in runs]
+    refs = [remote.remote(config, r["sets"], out_dir, overwrite, resume) for r in runs]
     results = ray.get(refs)
     if progress:
         for r, res in zip(runs, results):
@@ -125,19 +192,30 @@ def run_sweep(
     grid: Sequence[str] = (),
     overrides: Sequence[str] = (),
     workers: int | None = None,
-    backend: str = "process",
+    backend: str = "ensemble",
     out_dir: str | None = None,
     overwrite: bool = False,
     dry_run: bool = False,
     progress: Callable[[str], None] | None = print,
+    resume: bool = False,
 ) -> dict[str, Any]:
+    """Plan, train and tabulate a sweep (see the module docstring for the backends); ``resume``
+    continues every run from its newest checkpoint (the runs that finished are trained no further)."""
+    if backend not in BACKENDS:
+        raise UserError(f"--backend {backend!r} is unknown; allowed: {', '.join(BACKENDS)}")
+    if resume and overwrite:
+        raise UserError("--resume and --overwrite exclude each other; allowed: one of them")
     runs = plan(config, seeds, grid, overrides)
     base = load_config(config, overrides)
+    if backend == "ensemble" and base.algo.get("multi_agent", "shared") != "shared":
+        backend = "process"  # per-tracker actors cannot be stacked on the seed axis
+        if progress:
+            progress("multi_agent is not 'shared': training one run per process (--backend process)")
     root = Path(out_dir or base.run.out_dir)
     if dry_run:
         lines = [f"{len(runs)} runs:"] + [f"  {r['name']}: {train_command(config, r['sets'])}" for r in runs]
         return {"runs": runs, "report": "\n".join(lines)}
-    if not overwrite:
+    if not overwrite and not resume:
         existing = [r["name"] for r in runs if (root / r["name"]).exists()]
         if existing:
             raise UserError(f"run folders already exist under {root}: {', '.join(existing[:5])}{' ...' if len(existing) > 5 else ''}; pass --overwrite")
@@ -147,9 +225,11 @@ def run_sweep(
     workers = workers or max(1, min(len(runs), os.cpu_count() or 1))
     start = time.perf_counter()
     if backend == "ray":
-        results = _run_ray(runs, config, out_dir, overwrite, progress)
+        results = _run_ray(runs, config, out_dir, overwrite, progress, resume)
+    elif backend == "ensemble":
+        results = run_ensembles(runs, config, out_dir, overwrite, workers, progress, resume)
     else:
-        results = run_in_processes([(r["name"], config, r["sets"]) for r in runs], out_dir, overwrite, workers, progress)
+        results = run_in_processes([(r["name"], config, r["sets"]) for r in runs], out_dir, overwrite, workers, progress, resume)
     report = sweep_report(config, runs, results, time.perf_counter() - start, backend, workers)
     (sweep_dir / "sweep.md").write_text(report, encoding="utf-8")
     from experiments.reporting import write_json

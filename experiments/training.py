@@ -27,6 +27,7 @@ A run folder (``<out_dir>/<name>/``)::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -182,6 +183,57 @@ def train_run(
     ``handle_signals`` (``rostrack train``), SIGINT and SIGTERM during training stop the learner at
     its next safe point, which writes a checkpoint, and raise a ``UserError`` (exit code 130 or
     143) that names the command resuming the run (``command`` plus ``--resume``)."""
+    with _opened_run(cfg, resume, overwrite, progress, command) as (learner, run_dir, rollback):
+        return _train(cfg, learner, run_dir, resume, rollback, progress, command, final_eval, handle_signals)
+
+
+def train_seed_ensemble(
+    cfgs: list[RunConfig], resume: bool = False, overwrite: bool = False, progress: Callable[[str], None] | None = None,
+    commands: list[str] | None = None, final_eval: bool = True,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """Train runs that differ only in ``[run] seed`` and ``name`` in this process as one seed
+    ensemble (``algorithms.seeds``: one batched update per round), each into its own run folder as
+    ``train_run`` would (lock, config.toml, logs, checkpoints, provenance, final.pt, evaluation;
+    each folder also resumes alone with ``rostrack train ... --resume``). Returns per run
+    ``{"ok": True, "run_dir", "final"}`` or ``{"ok": False, "error"}``: one run failing does not
+    stop the others."""
+    from algorithms.seeds import SeedEnsemble
+
+    commands = commands or [""] * len(cfgs)
+    results: list[dict[str, Any] | None] = [None] * len(cfgs)
+    with contextlib.ExitStack() as stack:
+        runs = []
+        for i, (cfg, command) in enumerate(zip(cfgs, commands)):
+            try:
+                learner, run_dir, rollback = stack.enter_context(_opened_run(cfg, resume, overwrite, progress, command))
+            except UserError as exc:
+                results[i] = {"ok": False, "error": str(exc)}
+                continue
+            runs.append((i, _RunSession(cfg, learner, run_dir, resume, rollback, progress, command, False)))
+        if runs:
+            try:
+                ensemble = SeedEnsemble([run.learner for _, run in runs])
+            except ValueError as exc:
+                raise UserError(f"cannot train these runs as one seed ensemble: {exc}") from None
+            errors = ensemble.learn(cfgs[runs[0][0]].run.episodes, [run.learn_kwargs() for _, run in runs])
+            for (i, run), error in zip(runs, errors):
+                try:
+                    if error is not None:
+                        raise run.failure(error)
+                    result = run.finish(final_eval)
+                    results[i] = {"ok": True, "run_dir": result["run_dir"], "final": result.get("final_eval")}
+                except UserError as exc:
+                    results[i] = {"ok": False, "error": str(exc)}
+                except Exception as exc:  # reported per run, as the process pool reports a crashed run
+                    results[i] = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+    return results  # type: ignore[return-value]
+
+
+@contextlib.contextmanager
+def _opened_run(cfg: RunConfig, resume: bool, overwrite: bool, progress: Callable[[str], None] | None, command: str):
+    """The locked, prepared run folder of ``cfg``: yields ``(learner, run_dir, rollback)``, the
+    folder locked until the block ends; refusals (a folder in use, a resume that cannot be made)
+    come before anything is written."""
     from experiments.paths import claim_run_dir, prepare_run_dir
 
     run_dir = run_dir_of(cfg)
@@ -211,7 +263,7 @@ def train_run(
             cfg.to_toml(header=f"resolved by rostrack from {cfg.source}\ncommand: {command or '(library call)'}"), encoding="utf-8"
         )
         rollback = (0 if resume_from is None else ckpt.checkpoint_episodes(resume_from)) if resume else None
-        return _train(cfg, learner, run_dir, resume, rollback, progress, command, final_eval, handle_signals)
+        yield learner, run_dir, rollback
     finally:
         if lock is not None:
             lock.release()
@@ -223,73 +275,105 @@ def _train(
 ) -> dict[str, Any]:
     """``train_run`` in its locked, prepared run folder; ``rollback``: the episode of the checkpoint
     it resumes from (0 for a resume without one), None for a new run."""
-    import torch
-
-    from algorithms import checkpoint as ckpt
-    from algorithms.logger import Progress
-
-    eval_dir = run_dir / "eval"
-    periodic = _periodic_eval(cfg, eval_dir, rollback, progress or _stderr) if cfg.run.eval_every else None
-    ckpt_dir = run_dir / "checkpoints"
-    if progress:
-        budget = f", at most {cfg.run.max_minutes:g} min" if cfg.run.max_minutes else ""
-        progress(f"training {cfg.run.name}: {cfg.run.algorithm}, {cfg.run.episodes} episodes{budget}, {cfg.run.num_envs} envs, seed {cfg.run.seed} -> {run_dir}")
-    session = {
-        "command": command,
-        "start": time.perf_counter(),
-        "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "git_commit": _git_commit(),  # the code this process loaded, not what HEAD is when it ends
-        "resumed": bool(resume),
-        "versions": _versions(torch),
-        "torch_threads": torch.get_num_threads(),
-    }
-    budget_s = cfg.run.max_minutes * 60.0 if cfg.run.max_minutes else math.inf
-    interrupts = _Interrupts(handle_signals)
-
-    def write_provenance(learner: Any, checkpoint: Path, stopped_by: str | None = None) -> None:
-        _write_provenance(run_dir, _provenance(cfg, learner, session, checkpoint.relative_to(run_dir), stopped_by))
-
+    run = _RunSession(cfg, learner, run_dir, resume, rollback, progress, command, handle_signals)
     try:
-        with interrupts:
-            learner.learn(
-                cfg.run.episodes,
-                callback=periodic,
-                log_dir=run_dir,
-                checkpoint_dir=ckpt_dir,
-                resume=resume,
-                progress_bar=Progress(cfg.run.episodes, None if budget_s == math.inf else budget_s) if progress is not None else False,
-                on_message=progress or _stderr,
-                should_stop=lambda learner: interrupts.received is not None or learner.elapsed_s >= budget_s,
-                on_checkpoint=write_provenance,
-            )
+        with run.interrupts:
+            learner.learn(cfg.run.episodes, **run.learn_kwargs())
     except Exception as exc:
+        error = run.failure(exc)
+        if error is exc:
+            raise
+        raise error from None
+    return run.finish(final_eval)
+
+
+class _RunSession:
+    """One run's training session around ``learner.learn``: the keyword arguments of ``learn``
+    (logs, checkpoints, periodic evaluation, budget, signals, provenance at every checkpoint), what a
+    failure becomes, and the end (final.pt, provenance, final evaluation)."""
+
+    def __init__(
+        self, cfg: RunConfig, learner: Any, run_dir: Path, resume: bool, rollback: int | None,
+        progress: Callable[[str], None] | None, command: str, handle_signals: bool,
+    ):  # fmt: skip
+        import torch
+
+        self.cfg, self.learner, self.run_dir, self.resume = cfg, learner, run_dir, resume
+        self.progress, self.command = progress, command
+        self.eval_dir = run_dir / "eval"
+        self.periodic = _periodic_eval(cfg, self.eval_dir, rollback, progress or _stderr) if cfg.run.eval_every else None
+        self.ckpt_dir = run_dir / "checkpoints"
+        if progress:
+            budget = f", at most {cfg.run.max_minutes:g} min" if cfg.run.max_minutes else ""
+            progress(f"training {cfg.run.name}: {cfg.run.algorithm}, {cfg.run.episodes} episodes{budget}, {cfg.run.num_envs} envs, seed {cfg.run.seed} -> {run_dir}")
+        self.session = {
+            "command": command,
+            "start": time.perf_counter(),
+            "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "git_commit": _git_commit(),  # the code this process loaded, not what HEAD is when it ends
+            "resumed": bool(resume),
+            "versions": _versions(torch),
+            "torch_threads": torch.get_num_threads(),
+        }
+        self.budget_s = cfg.run.max_minutes * 60.0 if cfg.run.max_minutes else math.inf
+        self.interrupts = _Interrupts(handle_signals)
+
+    def write_provenance(self, learner: Any, checkpoint: Path, stopped_by: str | None = None) -> None:
+        provenance = _provenance(self.cfg, learner, self.session, checkpoint.relative_to(self.run_dir), stopped_by)
+        _write_provenance(self.run_dir, provenance)
+
+    def learn_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of ``learner.learn`` (or of its seed ensemble's member loop)."""
+        from algorithms.logger import Progress
+
+        cfg, budget_s, interrupts = self.cfg, self.budget_s, self.interrupts
+        return {
+            "callback": self.periodic,
+            "log_dir": self.run_dir,
+            "checkpoint_dir": self.ckpt_dir,
+            "resume": self.resume,
+            "progress_bar": Progress(cfg.run.episodes, None if budget_s == math.inf else budget_s) if self.progress is not None else False,
+            "on_message": self.progress or _stderr,
+            "should_stop": lambda learner: interrupts.received is not None or learner.elapsed_s >= budget_s,
+            "on_checkpoint": self.write_provenance,
+        }
+
+    def failure(self, exc: BaseException) -> BaseException:
+        """What training stopping with ``exc`` raises: a one-line UserError for non-finite losses, else ``exc``."""
         non_finite = getattr(_algorithms(), "NonFiniteLossError", None)
         if non_finite is not None and isinstance(exc, non_finite):
-            error = UserError(f"training {cfg.run.name} stopped: {exc}; try smaller learning rates, then --resume or --overwrite")
+            error = UserError(f"training {self.cfg.run.name} stopped: {exc}; try smaller learning rates, then --resume or --overwrite")
             error.exit_code = 1
-            raise error from None
-        raise
-    if interrupts.received is not None:
-        signame = interrupts.received.name
-        latest = ckpt.latest_checkpoint(ckpt_dir)
-        write_provenance(learner, latest, signame)
-        resume_command = f"{command or train_command(cfg.source or '<config>')} --resume"
-        error = UserError(
-            f"training {cfg.run.name} stopped by {signame} at episode {learner.num_episodes}; "
-            f"checkpoint {latest}; resume with: {resume_command}"
-        )
-        error.exit_code = 128 + int(interrupts.received)
-        raise error
-    learner.save(ckpt_dir / FINAL, include_replay_buffer=False)
-    stopped_by = "wall-time budget" if learner.num_episodes < cfg.run.episodes else "episodes"
-    provenance = _provenance(cfg, learner, session, Path("checkpoints") / FINAL, stopped_by)
-    _write_provenance(run_dir, provenance)
-    result: dict[str, Any] = {"run_dir": str(run_dir), "checkpoint": str(ckpt_dir / FINAL), "provenance": provenance}
-    if final_eval:
-        result["final_eval"] = final_evaluation(cfg, learner, eval_dir, progress)
-    if progress:
-        progress(f"done in {time.perf_counter() - session['start']:.0f} s: {run_dir}")
-    return result
+            return error
+        return exc
+
+    def finish(self, final_eval: bool) -> dict[str, Any]:
+        """After ``learn`` returned: a UserError naming the resume command if a signal stopped it,
+        else final.pt, provenance and the final evaluation; the run's paths and summary."""
+        from algorithms import checkpoint as ckpt
+
+        cfg, learner, run_dir, ckpt_dir, interrupts = self.cfg, self.learner, self.run_dir, self.ckpt_dir, self.interrupts
+        if interrupts.received is not None:
+            signame = interrupts.received.name
+            latest = ckpt.latest_checkpoint(ckpt_dir)
+            self.write_provenance(learner, latest, signame)
+            resume_command = f"{self.command or train_command(cfg.source or '<config>')} --resume"
+            error = UserError(
+                f"training {cfg.run.name} stopped by {signame} at episode {learner.num_episodes}; "
+                f"checkpoint {latest}; resume with: {resume_command}"
+            )
+            error.exit_code = 128 + int(interrupts.received)
+            raise error
+        learner.save(ckpt_dir / FINAL, include_replay_buffer=False)
+        stopped_by = "wall-time budget" if learner.num_episodes < cfg.run.episodes else "episodes"
+        provenance = _provenance(cfg, learner, self.session, Path("checkpoints") / FINAL, stopped_by)
+        _write_provenance(run_dir, provenance)
+        result: dict[str, Any] = {"run_dir": str(run_dir), "checkpoint": str(ckpt_dir / FINAL), "provenance": provenance}
+        if final_eval:
+            result["final_eval"] = final_evaluation(cfg, learner, self.eval_dir, self.progress)
+        if self.progress:
+            self.progress(f"done in {time.perf_counter() - self.session['start']:.0f} s: {run_dir}")
+        return result
 
 
 FINISHED = ("episodes", "wall-time budget")  # provenance "stopped_by" of a run whose final.pt is its result

@@ -75,6 +75,23 @@ def test_evaluate_baseline_saves_errors(tmp_path):
     assert "steps 3-40" in proc.stdout and "change vs predefined" in proc.stdout
 
 
+def test_evaluate_out_is_staged_and_a_failure_leaves_nothing(tmp_path):
+    """`evaluate --out` writes its report like `compare`: into a hidden folder renamed into place,
+    so a failed evaluation (a corrupt checkpoint) leaves no folder that blocks the retry."""
+    bad = tmp_path / "badrun"
+    (bad / "checkpoints").mkdir(parents=True)
+    (bad / "config.toml").write_text((Path(__file__).resolve().parents[1] / "experiments" / "configs" / "quick.toml").read_text())
+    (bad / "checkpoints" / "final.pt").write_bytes(b"this is not a torch file")
+    args = ("--episodes", 2, "--steps", 5, "--bootstrap-reps", 20, "--out", "ev")
+    proc = rostrack("evaluate", bad, *args, cwd=tmp_path)
+    assert proc.returncode != 0 and "corrupt" in proc.stderr.strip().splitlines()[-1], proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["badrun"]  # neither --out nor a staging folder
+    assert_ok(rostrack("evaluate", "predefined", *args, cwd=tmp_path))
+    summary = json.loads((tmp_path / "ev" / "summary.json").read_text())
+    assert all(Path(f).parent == Path("ev") for f in summary["files"]["error_per_step"])  # the final folder
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["badrun", "ev"]
+
+
 def test_evaluate_json(tmp_path):
     proc = rostrack("evaluate", "predefined", "--episodes", 4, "--steps", 20, "--json", "--bootstrap-reps", 20, "--set", "env.depth_m=200", cwd=tmp_path)
     assert_ok(proc)
@@ -257,7 +274,7 @@ def test_train_stops_at_its_wall_time_budget(tmp_path):
 
 
 def test_sweep_process_pool(tmp_path):
-    proc = rostrack("sweep", "quick", "--seeds", "1..2", *TINY_TRAIN, "--set", "run.episodes=20", "--workers", 2, cwd=tmp_path, timeout=300)
+    proc = rostrack("sweep", "quick", "--seeds", "1..2", *TINY_TRAIN, "--set", "run.episodes=20", "--workers", 2, "--backend", "process", cwd=tmp_path, timeout=300)
     assert_ok(proc)
     for seed in (1, 2):
         assert (tmp_path / "runs" / f"quick-s{seed}" / "checkpoints" / "final.pt").is_file()
@@ -359,6 +376,7 @@ def test_bench_tracking_prints_a_finite_table(tmp_path):
     proc = rostrack("bench", "tracking", "--presets", "static,medium", "--estimators", "ls,ekf", "--episodes", "6",
                     "--out", out, cwd=tmp_path)  # fmt: skip
     assert_ok(proc)
+    assert proc.stdout.strip() == out.read_text().strip()  # every table on the terminal too, comparisons included
     accuracy, comparison = out.read_text().split("Steps 126-200 against `ls` + `predefined`")
     rows = [line for line in accuracy.splitlines() if line.startswith("| static") or line.startswith("| medium")]
     assert len(rows) == 4
