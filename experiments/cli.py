@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from experiments.config import BASELINES
+from experiments.config import BASELINES, EVAL_SEED
 from experiments.errors import UserError
 
 PROG = "rostrack"
@@ -192,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_plot_training)
     q = psub.add_parser("trajectories", help="one episode per policy with the estimates (Fig. 4)")
     q.add_argument("policies", nargs="+", help=POLICY_HELP)
-    q.add_argument("--seed", type=seed_arg, default=1_000_000)
+    q.add_argument("--seed", type=seed_arg, default=EVAL_SEED)
     q.add_argument("--steps", type=int, default=200)
     q.add_argument("--config", default=None)
     q.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE")
@@ -209,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_plot_loop_radius)
     q = psub.add_parser("depth", help="trajectories of agents trained at different depths, each on its own env, on one scale (Fig. 6)")
     q.add_argument("policies", nargs="+", help="e.g. saca-test2b-15m saca-depth200")
-    q.add_argument("--seed", type=seed_arg, default=1_000_000)
+    q.add_argument("--seed", type=seed_arg, default=EVAL_SEED)
     q.add_argument("--steps", type=int, default=200)
     q.add_argument("--out", required=True, help="output stem")
     q.set_defaults(func=cmd_plot_depth)

@@ -29,6 +29,14 @@ from typing import Any, Iterable, Mapping
 
 from experiments.errors import ConfigError
 
+# The paper's evaluation protocol (section V-D), written once: episode i of an evaluation starts from
+# env seed EVAL_SEED + i (so every policy flies the same episodes), and the summary windows are
+# step numbers (1-based, inclusive).
+EVAL_SEED = 1_000_000
+BEGINNING_STEPS = (1, 75)  # the paper's "beginning of the trial"
+TRANSIENT_STEPS = (3, 75)  # from the LS's first fix (step 3) on
+STEADY_STEPS = (126, 200)  # steady state
+
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 ENV_ID = "rostrack/tracking-v0"  # == rostrack_mpe.ENV_ID; checked in tests (no import here: fast --help)
 SECTIONS = ("run", "env", "algo", "eval")
@@ -132,7 +140,7 @@ class EvalSection:
 
     episodes: int = _spec("int", 100, low=1, high=1_000_000)
     steps: int = _spec("int", 200, low=1, high=100_000)
-    seed: int = _spec("int", 1_000_000, low=0, high=2**31 - 1)  # episode i uses seed + i
+    seed: int = _spec("int", EVAL_SEED, low=0, high=2**31 - 1)  # episode i uses seed + i
     baseline: str = _spec("choice", "predefined", choices=BASELINES)  # reference of "relative change"
     bootstrap_reps: int = _spec("int", 2000, low=10, high=1_000_000)
     confidence: float = _spec("float", 0.95, low=0.5, high=0.999)

@@ -27,14 +27,10 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from experiments import metrics
+from experiments.config import BEGINNING_STEPS, EVAL_SEED, STEADY_STEPS, TRANSIENT_STEPS
 
 # Windows of the summary, in step numbers (1-based, inclusive).
-WINDOWS: dict[str, tuple[int, int]] = {
-    "steps 1-75": (1, 75),
-    "steps 3-75": (3, 75),
-    "steps 126-200": (126, 200),
-}
-DEFAULT_EVAL_SEED = 1_000_000
+WINDOWS: dict[str, tuple[int, int]] = {f"steps {a}-{b}": (a, b) for a, b in (BEGINNING_STEPS, TRANSIENT_STEPS, STEADY_STEPS)}
 LOST_THRESHOLD_M = 50.0  # a target whose error is above this at the last step is lost
 
 
@@ -95,7 +91,7 @@ def evaluate_policy(
     config: Any = None,
     episodes: int = 100,
     steps: int = 200,
-    seed: int = DEFAULT_EVAL_SEED,
+    seed: int = EVAL_SEED,
     batch_size: int = 1024,
     record: bool | int = False,
     name: str = "",

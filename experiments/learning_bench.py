@@ -38,11 +38,10 @@ from typing import Any, Callable
 import numpy as np
 
 from experiments import metrics
-from experiments.evaluation import DEFAULT_EVAL_SEED, EvaluationResult, evaluate_policy
+from experiments.config import EVAL_SEED, STEADY_STEPS, TRANSIENT_STEPS
+from experiments.evaluation import EvaluationResult, evaluate_policy
 from experiments.paths import make_dir
 
-TRANSIENT = (3, 75)
-STEADY = (126, 200)
 YARDSTICKS = ("predefined", "reference-orbit")
 PROGRESS_EVERY_S = 10.0  # a progress line on stderr between the table rows
 
@@ -68,8 +67,8 @@ class CurvePoint:
 
 
 def _compare(errors: np.ndarray, reference: np.ndarray) -> Comparison:
-    transient, ref_transient = metrics.window(errors, *TRANSIENT), metrics.window(reference, *TRANSIENT)
-    steady, ref_steady = metrics.window(errors, *STEADY), metrics.window(reference, *STEADY)
+    transient, ref_transient = metrics.window(errors, *TRANSIENT_STEPS), metrics.window(reference, *TRANSIENT_STEPS)
+    steady, ref_steady = metrics.window(errors, *STEADY_STEPS), metrics.window(reference, *STEADY_STEPS)
     return Comparison(
         transient_change=metrics.relative_change(transient, ref_transient),
         steady_change=metrics.relative_change(steady, ref_steady),
@@ -105,8 +104,8 @@ class _Yardsticks:
             learner=name,
             train_wall_s=wall_s,
             episodes=episodes,
-            transient_iqm_m=float(metrics.iqm(metrics.window(errors, *TRANSIENT))),
-            steady_iqm_m=float(metrics.iqm(metrics.window(errors, *STEADY))),
+            transient_iqm_m=float(metrics.iqm(metrics.window(errors, *TRANSIENT_STEPS))),
+            steady_iqm_m=float(metrics.iqm(metrics.window(errors, *STEADY_STEPS))),
             mean_return=float(np.mean(result.returns)),
             against={y: _compare(errors, self.results[y].errors) for y in YARDSTICKS},
         )
@@ -223,7 +222,7 @@ def format_point(p: CurvePoint) -> str:
 
 def run(
     cfg: Any, minutes: float, eval_every_min: float, episodes: int = 100, learners: str = "ours",
-    seed: int = DEFAULT_EVAL_SEED, save_dir: str | Path | None = None,
+    seed: int = EVAL_SEED, save_dir: str | Path | None = None,
 ) -> str:
     """Print the table row by row as it is measured and return it as markdown."""
     if save_dir is not None:

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from experiments.config import EVAL_SEED, STEADY_STEPS
 from experiments.errors import UserError
 from experiments.policies import SHIPPED_DIR
 
@@ -174,7 +175,7 @@ def reproduce(
     study_episodes: int | None = None,
     workers: int | None = None,
     progress: Callable[[str], None] | None = None,
-    seed: int = 1_000_000,
+    seed: int = EVAL_SEED,
     beyond_episodes: int = 1000,
     large_episodes: int = 1000,
 ) -> str:
@@ -240,7 +241,7 @@ def reproduce(
     }
     report["comparisons"] = comparisons(sets, _claim_pairs(), {"paper": reps, "large": min(reps, LARGE_SET_REPS)})
     report["steady_200m"] = {
-        label: _iqms(metrics.window(results[0].errors, 126, 200))
+        label: _iqms(metrics.window(results[0].errors, *STEADY_STEPS))
         for label, results in (("paper", [r for r in res200 if r.name == saca200.name]), ("large", large200))
     }
     report["large_set_wall_s"] = time.perf_counter() - large_start
@@ -254,7 +255,7 @@ def reproduce(
     shapes = {}
     for tag, results in (("15 m", res15), ("200 m", res200)):
         for res in results:
-            st = orbit_stats(res.trajectories, 126, 200)
+            st = orbit_stats(res.trajectories, *STEADY_STEPS)
             shapes[f"{res.name} at {tag}"] = {k: v for k, v in st.items() if k != "per_episode"}
     report["orbits"] = shapes
     # 4. loop-radius study

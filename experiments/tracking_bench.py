@@ -6,7 +6,7 @@ estimator at several batch sizes, the particle filter at several particle counts
 ratio to the LS env at the same B, measured in the same run. The public peer's particle filter is
 quoted beside them as a reference figure (not measured here; issue 10).
 
-Accuracy: the paper's protocol (``experiments.evaluation``, paired episodes from seed 1,000,000)
+Accuracy: the paper's protocol (``experiments.evaluation``, paired episodes from ``experiments.config.EVAL_SEED``)
 for every (preset, population, estimator, path): the steady-state (steps 126-200) pooled IQM, the
 mean of the per-step IQMs over the same window, steps 3-75, and the fraction of targets lost
 (error above 50 m after the last step), with the termination rate (collisions included); then
@@ -24,6 +24,7 @@ import numpy as np
 
 from experiments import metrics
 from experiments.bench import config_rate
+from experiments.config import EVAL_SEED, STEADY_STEPS, TRANSIENT_STEPS
 from experiments.evaluation import LOST_THRESHOLD_M, evaluate_policy
 
 # The public peer's 5000-particle filter (JAX, one vehicle-target pair) on this 2-core machine type,
@@ -69,11 +70,11 @@ def evaluate_row(config: Any, path: str, episodes: int) -> dict[str, Any]:
     policy = resolve_policy(path).make(config)
     start = time.perf_counter()
     result = evaluate_policy(policy, config, episodes=episodes, steps=200, batch_size=min(episodes, 1000), name=path)
-    steady = metrics.window(result.errors, 126, 200)
+    steady = metrics.window(result.errors, *STEADY_STEPS)
     return {
         "steady_iqm": metrics.iqm(steady),
         "steady_mean_step_iqm": float(np.mean(metrics.per_step_stats(steady)["iqm"])),
-        "early_iqm": metrics.iqm(metrics.window(result.errors, 3, 75)),
+        "early_iqm": metrics.iqm(metrics.window(result.errors, *TRANSIENT_STEPS)),
         "lost": result.lost_fraction(LOST_THRESHOLD_M),
         "terminated": float(result.terminated.mean()),
         "wall_s": time.perf_counter() - start,
@@ -102,7 +103,7 @@ def accuracy_table(
         for preset in presets for n, m in populations for estimator in estimators
     ]  # every config is validated before the first episode runs
     lines = [
-        f"{episodes} paired episodes (seed 1,000,000), range noise sigma {range_noise_m:g} m; IQM errors in m; "
+        f"{episodes} paired episodes (seed {EVAL_SEED:,}), range noise sigma {range_noise_m:g} m; IQM errors in m; "
         f"lost: targets with error > {LOST_THRESHOLD_M:g} m after step 200.",
         "",
         "| preset | N x M | estimator | path | IQM 126-200 | mean of per-step IQMs 126-200 | IQM 3-75 | lost | terminated |",
@@ -142,7 +143,7 @@ def comparison_line(row: dict[str, Any], base: dict[str, Any]) -> str:
     """One markdown row: ``row`` against ``base`` over steps 126-200 under the five metrics of
     ``metrics.comparison_values``, and whether they all agree (``metrics.direction_verdict``:
     "lower" / "higher" / "no difference") or the verdict "depends on the metric"."""
-    values = metrics.comparison_values(metrics.window(row["errors"], 126, 200), metrics.window(base["errors"], 126, 200))
+    values = metrics.comparison_values(metrics.window(row["errors"], *STEADY_STEPS), metrics.window(base["errors"], *STEADY_STEPS))
     pooled, per_step, poi_step, poi_episode, poi_paired = (values[m] for m in metrics.COMPARISON_METRICS)
     return (
         f"| {row['preset']} | {row['population']} | {row['estimator']} | {row['path']} | {pooled:+.1%} | {per_step:+.1%} | "

@@ -41,7 +41,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from experiments.config import ALGORITHMS, ConfigError, RunConfig, load_config, train_command
+from experiments.config import ALGORITHMS, BEGINNING_STEPS, STEADY_STEPS, ConfigError, RunConfig, load_config, train_command
 from experiments.errors import UserError
 
 # learner config field <- [run] field
@@ -529,7 +529,7 @@ def _periodic_eval(cfg: RunConfig, eval_dir: Path, rollback: int | None, on_mess
         state["next"] = (episodes // cfg.run.eval_every + 1) * cfg.run.eval_every
         res = evaluate_policy(LearnedPolicy.of_run(learner, cfg), cfg.env, episodes=cfg.run.eval_episodes, steps=cfg.eval.steps, seed=cfg.eval.seed)
         out = {"episodes": episodes}
-        for label, (a, b) in {"steps 1-75": (1, 75), "steps 126-200": (126, 200)}.items():
+        for label, (a, b) in {f"steps {a}-{b}": (a, b) for a, b in (BEGINNING_STEPS, STEADY_STEPS)}.items():
             if b <= res.steps:
                 out[f"iqm_m {label}"] = metrics.iqm(metrics.window(res.errors, a, b))
         out["terminated"] = int(res.terminated.sum())

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from experiments import learning_bench, metrics
-from experiments.config import load_config
+from experiments.config import TRANSIENT_STEPS, load_config
 from experiments.evaluation import evaluate_policy
 from experiments.policies import resolve_policy
 from rostrack_mpe.policies import PredefinedPath
@@ -32,7 +32,7 @@ def test_rows_match_the_saved_policies(tmp_path, config):
 
     env = cfg.env.replace(error_shaping=0.0)
     predefined = evaluate_policy(PredefinedPath(env), env, episodes=EPISODES, seed=SEED)
-    assert float(rows[0][3]) == pytest.approx(metrics.iqm(metrics.window(predefined.errors, *learning_bench.TRANSIENT)), abs=1e-3)
+    assert float(rows[0][3]) == pytest.approx(metrics.iqm(metrics.window(predefined.errors, *TRANSIENT_STEPS)), abs=1e-3)
     assert float(rows[0][-1]) == pytest.approx(predefined.returns.mean(), abs=0.05)
 
     saved = sorted(tmp_path.glob("*.pt"), key=lambda path: path.stat().st_mtime_ns)
@@ -40,9 +40,9 @@ def test_rows_match_the_saved_policies(tmp_path, config):
     last = rows[-1]
     policy = resolve_policy(str(saved[-1])).make(env)
     result = evaluate_policy(policy, env, episodes=EPISODES, seed=SEED)
-    transient = metrics.iqm(metrics.window(result.errors, *learning_bench.TRANSIENT))
+    transient = metrics.iqm(metrics.window(result.errors, *TRANSIENT_STEPS))
     assert float(last[3]) == pytest.approx(transient, abs=1e-3)
     assert float(last[-1]) == pytest.approx(result.returns.mean(), abs=0.05)
-    change = transient / metrics.iqm(metrics.window(predefined.errors, *learning_bench.TRANSIENT)) - 1.0
+    change = transient / metrics.iqm(metrics.window(predefined.errors, *TRANSIENT_STEPS)) - 1.0
     assert last[4] == f"{100 * change:+.1f}%"
     assert np.isfinite(result.errors).all()
