@@ -219,19 +219,55 @@ def shipped_configs() -> list[str]:
 
 
 def load_config(path: str | Path, overrides: Iterable[str] = ()) -> RunConfig:
-    """Read, validate and override a TOML run config; errors name the file and the key."""
+    """Read, validate and override a TOML run config; errors name the file and the key.
+
+    A config may start from another with a top-level ``extends = "NAME_OR_PATH"`` (a path relative
+    to its own folder, or a shipped config's name): the parent's sections are read first (its own
+    ``extends`` too) and the child's keys replace theirs key by key. ``[run] name`` is never
+    inherited: without one the run is named after the child's file."""
     file = resolve_config_path(path)
+    raw = _read_extended(file, ())
+    for item in overrides:
+        apply_override(raw, item, source=str(file))
+    return _from_dict_blaming_overrides(raw, str(file), file.stem, overrides)
+
+
+def _read_toml(file: Path) -> dict[str, Any]:
     try:
         text = file.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{file}: cannot read: {exc}") from None
     try:
-        raw = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{file}: invalid TOML: {exc}") from None
-    for item in overrides:
-        apply_override(raw, item, source=str(file))
-    return _from_dict_blaming_overrides(raw, str(file), file.stem, overrides)
+
+
+def _read_extended(file: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
+    """The raw TOML of ``file`` merged over the config it ``extends`` (recursively); ``chain``
+    holds the files that extend this one, to refuse a cycle."""
+    if file.resolve() in chain:
+        cycle = " -> ".join(str(f) for f in (*chain, file.resolve()))
+        raise ConfigError(f"{file}: extends itself through {cycle}")
+    raw = _read_toml(file)
+    parent_name = raw.pop("extends", None)
+    if parent_name is None:
+        return raw
+    if not isinstance(parent_name, str) or not parent_name.strip():
+        raise ConfigError(f"{file}: extends = {parent_name!r} is invalid; allowed: a config file's path or a shipped config's name")
+    siblings = [file.parent / parent_name, file.parent / f"{parent_name}.toml"]
+    try:
+        parent_file = next((f for f in siblings if f.is_file()), None) or resolve_config_path(parent_name)
+    except ConfigError as exc:
+        raise ConfigError(f"{file}: extends = {parent_name!r}: {exc}") from None
+    merged = _read_extended(parent_file, (*chain, file.resolve()))
+    merged.get("run", {}).pop("name", None)  # a run is named by its own file, never its parent's
+    for key, value in raw.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    return merged
 
 
 def loads_config(text: str, source: str = "<string>", overrides: Iterable[str] = ()) -> RunConfig:

@@ -48,6 +48,50 @@ def test_paper_settings():
     assert load_config("test2b_td3").run.algorithm == "td3"
 
 
+@pytest.mark.parametrize("test", ["test1", "test2a", "test2b"])
+@pytest.mark.parametrize("learner", ["ddpg", "td3", "sacc", "saca"])
+def test_the_twelve_paper_configs_differ_only_by_test_and_learner(test, learner):
+    """Each test*_* config extends its test's DDPG config, which extends test2b_ddpg: its own name,
+    the test's reward preset and the learner's settings, everything else shared (section V-B)."""
+    cfg = load_config(f"{test}_{learner}")
+    base = load_config("test2b_ddpg").to_dict()
+    assert cfg.run.name == f"{test}_{learner}"
+    assert cfg.env.error_threshold_m == {"test1": 0.0, "test2a": 1.0, "test2b": 0.3}[test]
+    assert cfg.run.algorithm == {"ddpg": "ddpg", "td3": "td3", "sacc": "sac", "saca": "sac"}[learner]
+    if learner.startswith("sac"):
+        assert (cfg.algo["alpha"], cfg.algo["autotune_alpha"]) == ((0.005, False) if learner == "sacc" else (0.05, True))
+    mine = cfg.to_dict()
+    assert mine["eval"] == base["eval"]
+    shared = ("seed", "episodes", "num_envs", "log_every", "checkpoint_every", "reward_window", "error_window")
+    assert {k: mine["run"][k] for k in shared} == {k: base["run"][k] for k in shared}
+
+
+def test_extends_merges_key_by_key_and_names_the_run_after_the_child(tmp_path):
+    (tmp_path / "parent.toml").write_text(
+        'env_id = "rostrack/tracking-v0"\n[run]\nname = "parent"\nepisodes = 7\nnum_envs = 2\n[env]\npreset = "test1"\n'
+    )
+    (tmp_path / "middle.toml").write_text('extends = "parent"\n[run]\nnum_envs = 3\n')
+    (tmp_path / "child.toml").write_text('extends = "middle.toml"\n[env]\ndepth_m = 200.0\n')
+    cfg = load_config(tmp_path / "child.toml")
+    assert cfg.run.name == "child"  # never the parent's name: its run folder would collide
+    assert (cfg.run.episodes, cfg.run.num_envs) == (7, 3)
+    assert (cfg.env.error_threshold_m, cfg.env.depth_m) == (0.0, 200.0)
+    assert "extends" not in cfg.to_toml()  # a run's written config is whole
+
+
+def test_extends_errors_name_the_file(tmp_path):
+    (tmp_path / "a.toml").write_text('extends = "b"\n')
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
+    with pytest.raises(ConfigError, match="a.toml: extends itself through"):
+        load_config(tmp_path / "a.toml")
+    (tmp_path / "c.toml").write_text('extends = "nowhere"\n')
+    with pytest.raises(ConfigError, match="c.toml: extends = 'nowhere': config 'nowhere' not found"):
+        load_config(tmp_path / "c.toml")
+    (tmp_path / "d.toml").write_text("extends = 3\n")
+    with pytest.raises(ConfigError, match="d.toml: extends = 3 is invalid"):
+        load_config(tmp_path / "d.toml")
+
+
 def _write(tmp_path: Path, text: str) -> Path:
     path = tmp_path / "bad.toml"
     path.write_text(text)
