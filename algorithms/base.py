@@ -501,9 +501,12 @@ class OffPolicyLearner:
         return self.env is not None and hasattr(self.env, "get_state") and hasattr(self.env, "set_state")
 
     def _reset_env(self) -> None:
-        """Reset every row: seed ``config.seed`` at the start, a derived seed after sync point k."""
-        cfg = self.config
-        seed = cfg.seed if self._sync_index == 0 else _derived_seed(cfg.seed, 1000, self._sync_index)
+        """Reset every row from a seed derived from ``(config.seed, sync point k)``, k = 0 at the start.
+
+        Derived, not ``config.seed`` itself: the vector env seeds row i with ``seed + i``
+        (Gymnasium's convention), so runs of seeds s and s + 1 seeded directly would share all but
+        one of their rows' episodes, and a comparison over seeds would count them twice."""
+        seed = _derived_seed(self.config.seed, 1000, self._sync_index)
         self._obs, _ = self.env.reset(seed=seed)
         self.stats.reset_rows()
         self._on_env_reset()

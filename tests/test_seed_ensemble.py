@@ -226,3 +226,13 @@ def test_sweep_deals_seeds_out_to_the_workers():
     grid = plan("quick", [1, 2], ["algo.alpha=0.05,0.1"], [])
     assert ensembles(grid, 2) == [[0, 1], [2, 3]]
     assert ensembles(plan("quick", [1], [], []), 4) == [[0]]
+
+
+def test_neighbouring_seeds_play_different_episodes():
+    # The vector env seeds row i with seed + i; the learner must not pass run.seed straight through,
+    # or seeds 1 and 2 would share three of their four rows' episodes.
+    first, second = make("sac(c)", 1), make("sac(c)", 2)
+    first._reset_env()
+    second._reset_env()
+    rows = {row.tobytes() for row in first._obs.reshape(len(first._obs), -1)}
+    assert not rows & {row.tobytes() for row in second._obs.reshape(len(second._obs), -1)}
