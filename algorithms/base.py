@@ -767,6 +767,7 @@ class OffPolicyLearner:
         row["time/env_steps"] = float(self.num_env_steps)
         row["time/sps"] = (self.num_env_steps - clock["env_steps"]) / elapsed
         row["time/gradient_steps_per_s"] = (self.num_gradient_steps - clock["gradient_steps"]) / elapsed
+        row["time/elapsed_s"] = self.elapsed_s
         clock.update(time=now, env_steps=self.num_env_steps, gradient_steps=self.num_gradient_steps)
         return row
 

@@ -32,6 +32,9 @@ name                                meaning
 ``time/sps``                        env steps per second since the previous row, whole loop
                                     (acting, env, replay, updates, logging)
 ``time/gradient_steps_per_s``       gradient steps per second since the previous row, whole loop
+``time/elapsed_s``                  wall seconds spent in ``learn`` so far, over all sessions of the run
+                                    (a seed ensemble's members: the ensemble's; the x of curves against
+                                    wall time)
 ==================================  =====================================================================
 """
 
@@ -64,6 +67,7 @@ SCALARS = (
     "time/env_steps",
     "time/sps",
     "time/gradient_steps_per_s",
+    "time/elapsed_s",
 )
 
 

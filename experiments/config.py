@@ -6,7 +6,9 @@ A config has four sections and one top-level key::
 
     [run]    # what `rostrack train` does: name, seed, algorithm, episodes, logging cadence
     [env]    # TrackingConfig fields (plus `preset = "test1" | "test2a" | "test2b"`)
-    [algo]   # learner config fields (validated by the learner, see experiments/training.py)
+    [algo]   # learner config fields (validated by the learner, see experiments/training.py),
+             # or a preset = "ddpg" | "td3" | "sacc" | "saca" (the paper's four; it sets the
+             # algorithm, and keys beside it replace its values)
     [eval]   # the evaluation protocol of section V-D (episodes, steps, seed, bootstrap)
 
 Every mistake is a ``ConfigError`` whose one-line message names the file, the key and what is
@@ -46,6 +48,14 @@ BASELINES = ("predefined", "reference-orbit", "reference-orbit-clipped", "straig
 DEVICES = ("cpu", "cuda", "auto")
 RESIDUAL_BASES = ("", "predefined")  # "" + rostrack_mpe.residual.RESIDUAL_BASES; checked in tests
 ENV_PRESETS = ("test1", "test2a", "test2b")
+# [algo] preset: the four learners the paper compares (section V-B), each an algorithm and the
+# [algo] values Table I gives it; keys written beside the preset replace its values.
+ALGO_PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
+    "ddpg": ("ddpg", {}),  # OU noise 0.5, decayed 0.9999 per episode: the DDPG defaults
+    "td3": ("td3", {}),  # the same noise; target smoothing and delayed actor: the TD3 defaults
+    "sacc": ("sac", {"alpha": 0.005, "autotune_alpha": False}),  # SAC(c): constant alpha
+    "saca": ("sac", {"alpha": 0.05, "autotune_alpha": True}),  # SAC(a): tuned from 0.05 (public code)
+}
 NONE_WORDS = ("none", "null", "all")  # how TOML spells None for optional TrackingConfig fields
 
 
@@ -158,6 +168,7 @@ class RunConfig:
     eval: EvalSection
     env_id: str = ENV_ID
     source: str = ""
+    algo_preset: str = ""  # the [algo] preset it was built from ("" = none); ``algo`` holds its values
 
     def to_dict(self) -> dict[str, Any]:
         """Everything resolved, in TOML-able form (None written as "none")."""
@@ -166,7 +177,7 @@ class RunConfig:
             "env_id": self.env_id,
             "run": dataclasses.asdict(self.run),
             "env": env,
-            "algo": dict(self.algo),
+            "algo": {**({"preset": self.algo_preset} if self.algo_preset else {}), **self.algo},
             "eval": dataclasses.asdict(self.eval),
         }
 
@@ -176,6 +187,12 @@ class RunConfig:
     def with_overrides(self, overrides: Iterable[str]) -> RunConfig:
         raw = self.to_dict()
         for item in overrides:
+            parts, value = parse_override(item)
+            if parts == ["algo", "preset"] and value != self.algo_preset:
+                raise ConfigError(
+                    f"--set {item.strip()}: this resolved config holds its learner's values, so its preset cannot change; "
+                    "pass the preset to the config file it came from"
+                )
             apply_override(raw, item)
         return _from_dict_blaming_overrides(raw, self.source, self.run.name, overrides)
 
@@ -315,7 +332,21 @@ def from_dict(raw: Mapping[str, Any], source: str = "<dict>", name_default: str 
         raise ConfigError(
             f"{source}: env_id = {env_id!r} is a config for another env version; this rostrack provides {ENV_ID!r}"
         )
-    run = _section(RunSection, "run", raw.get("run", {}), source)
+    run_values, algo = dict(raw.get("run", {})), dict(raw.get("algo", {}))
+    algo_preset = algo.pop("preset", None)
+    if algo_preset is not None:
+        if algo_preset not in ALGO_PRESETS:
+            raise ConfigError(
+                f"{source}: [algo] preset = {algo_preset!r} is invalid; allowed: one of {', '.join(repr(p) for p in ALGO_PRESETS)}"
+            )
+        algorithm, preset_values = ALGO_PRESETS[algo_preset]
+        if run_values.setdefault("algorithm", algorithm) != algorithm:
+            raise ConfigError(
+                f"{source}: [run] algorithm = {run_values['algorithm']!r} contradicts [algo] preset = {algo_preset!r} "
+                f"(a {algorithm} preset); allowed: {algorithm!r}, or no [run] algorithm"
+            )
+        algo = {**preset_values, **algo}
+    run = _section(RunSection, "run", run_values, source)
     if not run.name:
         run = dataclasses.replace(run, name=name_default)
     _check_name(run.name, source)
@@ -323,8 +354,8 @@ def from_dict(raw: Mapping[str, Any], source: str = "<dict>", name_default: str 
         raise ConfigError(f"{source}: [run] residual_scale = {run.residual_scale!r} needs residual_base (allowed: 'predefined')")
     evaluation = _section(EvalSection, "eval", raw.get("eval", {}), source)
     env = _env_section(TrackingConfig, dict(raw.get("env", {})), source)
-    algo = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in raw.get("algo", {}).items()}
-    return RunConfig(run=run, env=env, algo=algo, eval=evaluation, env_id=env_id, source=source)
+    algo = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in algo.items()}
+    return RunConfig(run=run, env=env, algo=algo, eval=evaluation, env_id=env_id, source=source, algo_preset=algo_preset or "")
 
 
 def _check_name(name: str, source: str) -> None:

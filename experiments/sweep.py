@@ -57,6 +57,11 @@ def _slug(text: str) -> str:
     return keep.strip("._") or "x"
 
 
+def _point_label(key: str, value: str) -> str:
+    """A grid value's part of a run name: ``lr_actor0.001``; a preset by its name alone (``saca``)."""
+    return _slug(value) if key.split(".")[-1] == "preset" else f"{key.split('.')[-1]}{_slug(value)}"
+
+
 def plan(config: str, seeds: Sequence[int], grid: Sequence[str], overrides: Sequence[str]) -> list[dict[str, Any]]:
     """The runs of a sweep: name, seed, grid point and the full override list; all validated."""
     base = load_config(config, overrides)
@@ -64,7 +69,7 @@ def plan(config: str, seeds: Sequence[int], grid: Sequence[str], overrides: Sequ
     points = list(itertools.product(*[[(k, v) for v in vals] for k, vals in axes])) if axes else [()]
     runs = []
     for point in points:
-        suffix = "-".join(f"{k.split('.')[-1]}{_slug(v)}" for k, v in point)
+        suffix = "-".join(_point_label(k, v) for k, v in point)
         for seed in seeds:
             name = f"{base.run.name}{'-' + suffix if suffix else ''}-s{seed}"
             sets = list(overrides) + [f"{k}={v}" for k, v in point] + [f"run.seed={seed}", f"run.name={name}"]

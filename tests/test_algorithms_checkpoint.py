@@ -101,7 +101,7 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, cls, make_config,
     # the logged curve continues too (rows after the checkpoint were dropped and re-logged)
     def rows(directory):
         lines = (directory / "metrics.jsonl").read_text().splitlines()
-        return [{k: v for k, v in json.loads(line).items() if k not in ("time/sps", "time/gradient_steps_per_s")} for line in lines]
+        return [{k: v for k, v in json.loads(line).items() if k not in ("time/sps", "time/gradient_steps_per_s", "time/elapsed_s")} for line in lines]
 
     assert rows(tmp_path / "run") == rows(tmp_path / "ref")
     assert len(rows(tmp_path / "ref")) == 6

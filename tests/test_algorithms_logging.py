@@ -23,7 +23,7 @@ def test_rows_use_the_documented_names_in_tensorboard_and_jsonl(tmp_path):
     expected = {
         "rollout/episode_reward_mean", "rollout/episode_reward_std", "rollout/episode_length_mean",
         "rollout/estimate_error_m_mean", "rollout/estimate_error_m_std", "train/critic_loss",
-        "train/actor_loss", "train/alpha", "train/alpha_loss", "train/batch_size", "time/sps",
+        "train/actor_loss", "train/alpha", "train/alpha_loss", "train/batch_size", "time/sps", "time/elapsed_s",
     }
     assert expected <= names
     assert all(np.isfinite(lines[-1][name]) for name in expected)
@@ -87,7 +87,7 @@ def test_rolling_window_keeps_the_last_values():
 
 
 # --------------------------------------------------------------------------- metrics.jsonl after a resume
-WALL_TIME = ("time/sps", "time/gradient_steps_per_s")
+WALL_TIME = ("time/sps", "time/gradient_steps_per_s", "time/elapsed_s")
 
 
 def _rows(path):

@@ -180,7 +180,7 @@ def test_resume_falls_back_to_the_previous_checkpoint_and_says_so(tmp_path, dama
 
     def rows(directory):
         lines = (directory / "metrics.jsonl").read_text().splitlines()
-        return [{k: v for k, v in json.loads(line).items() if not k.endswith("_per_s") and k != "time/sps"} for line in lines]
+        return [{k: v for k, v in json.loads(line).items() if not k.endswith("_per_s") and k not in ("time/sps", "time/elapsed_s")} for line in lines]
 
     assert rows(tmp_path / "run") == rows(tmp_path / "ref")
 

@@ -36,7 +36,7 @@ SETS = [
     "eval.episodes=2", "eval.steps=80", "eval.bootstrap_reps=10",
 ]  # fmt: skip
 ARGS = ["quick", *(w for s in SETS for w in ("--set", s))]
-WALL_TIME = ("time/sps", "time/gradient_steps_per_s")
+WALL_TIME = ("time/sps", "time/gradient_steps_per_s", "time/elapsed_s")
 
 
 def _cli(*args):
