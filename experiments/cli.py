@@ -120,6 +120,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--title", default="Comparison", help="report title")
     p.set_defaults(func=cmd_compare)
 
+    p = sub.add_parser("compare-learners", help="the paper's algorithm comparison over a sweep's runs: IQMs over seeds, probabilities of improvement, performance profiles, verdicts", description="Group run folders by learner ([algo] preset) and reward test, evaluate each final policy on --episodes paired episodes, aggregate over seeds (IQM and 95%% stratified-bootstrap CIs, probability of improvement, performance profiles) and write report.md with a verdict per claim of section V-B, summary.json, scores.csv and figures/ (learning curves against episodes and wall time). Example: rostrack compare-learners runs/algocmp")
+    p.add_argument("runs", nargs="+", help="run folders, or folders of run folders (a sweep's --out-dir)")
+    p.add_argument("--episodes", type=int, default=1000, help="evaluation episodes per run (default 1000)")
+    p.add_argument("--bootstrap-reps", type=int, default=2000, help="bootstrap replicates (default 2000)")
+    p.add_argument("--out", default=None, help="report folder (default runs/compare-learners)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing report folder")
+    p.set_defaults(func=cmd_compare_learners)
+
     p = sub.add_parser("render", help="write an episode as GIF/MP4 (headless)", description="Render one episode of a policy from the env's rgb_array frames.")
     p.add_argument("policy", help=POLICY_HELP)
     p.add_argument("--out", required=True, help="output file, .gif (or .mp4 with imageio-ffmpeg)")
@@ -323,6 +331,19 @@ def cmd_compare(args: argparse.Namespace) -> int:
         )
     summary.pop("_results")
     print(reporting.summary_tables(summary))
+    _info(f"wrote {out / 'report.md'}")
+    return 0
+
+
+def cmd_compare_learners(args: argparse.Namespace) -> int:
+    from experiments import compare, learner_comparison
+
+    _eval_common(args)
+    out = Path(args.out or Path("runs") / "compare-learners")
+    with compare.staged_output_dir(out, overwrite=args.overwrite, what="report folder") as staging:
+        summary = learner_comparison.compare_learners(args.runs, staging, episodes=args.episodes, reps=args.bootstrap_reps, progress=_info)
+    for claim in summary["claims"]:
+        print(f"{claim['verdict']}: {claim['claim']}")
     _info(f"wrote {out / 'report.md'}")
     return 0
 

@@ -66,6 +66,46 @@ def test_the_twelve_paper_configs_differ_only_by_test_and_learner(test, learner)
     assert {k: mine["run"][k] for k in shared} == {k: base["run"][k] for k in shared}
 
 
+def test_the_twelve_paper_configs_are_the_sweep_grid_of_test2b_ddpg():
+    """`sweep test2b_ddpg --grid algo.preset=... --grid env.preset=...` trains the same twelve
+    learner configs as the files (all but the run's name and description)."""
+    for test in ("test1", "test2a", "test2b"):
+        for learner in ("ddpg", "td3", "sacc", "saca"):
+            mine = load_config(f"{test}_{learner}").to_dict()
+            grid = load_config("test2b_ddpg", [f"algo.preset={learner}", f"env.preset={test}"]).to_dict()
+            for d in (mine, grid):
+                del d["run"]["name"], d["run"]["description"]
+            assert mine == grid
+
+
+def test_an_algo_preset_sets_the_algorithm_and_its_values(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('[algo]\npreset = "saca"\nalpha = 0.2\nbatch_size = 64\n')
+    cfg = load_config(path)
+    assert (cfg.run.algorithm, cfg.algo_preset) == ("sac", "saca")
+    assert cfg.algo == {"alpha": 0.2, "autotune_alpha": True, "batch_size": 64}  # a key beside it wins
+    again = loads_config(cfg.to_toml(), source="again.toml")
+    assert again.to_dict() == cfg.to_dict()  # a run's written config.toml reads back the same
+
+
+@pytest.mark.parametrize(
+    ("sets", "message"),
+    [
+        (["algo.preset=sac"], "preset = 'sac' is invalid; allowed: one of 'ddpg', 'td3', 'sacc', 'saca'"),
+        (["run.algorithm=ddpg"], "[run] algorithm = 'ddpg' contradicts [algo] preset = 'sacc' (a sac preset); allowed: 'sac', or no [run] algorithm"),
+    ],
+)
+def test_a_bad_or_contradicted_preset_is_refused(sets, message):
+    with pytest.raises(ConfigError, match="^--set " + sets[0].replace(".", r"\.") + ": ") as info:
+        load_config("test2b_sacc", sets)
+    assert message in str(info.value)
+
+
+def test_a_resolved_config_refuses_another_preset():
+    with pytest.raises(ConfigError, match="its preset cannot change"):
+        load_config("test2b_sacc").with_overrides(["algo.preset=td3"])
+
+
 def test_extends_merges_key_by_key_and_names_the_run_after_the_child(tmp_path):
     (tmp_path / "parent.toml").write_text(
         'env_id = "rostrack/tracking-v0"\n[run]\nname = "parent"\nepisodes = 7\nnum_envs = 2\n[env]\npreset = "test1"\n'
