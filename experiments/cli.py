@@ -186,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="parallel training runs with --retrain (default: CPU count)")
     p.add_argument("--beyond-episodes", type=int, default=1000, help="paired episodes per population of the 'beyond the paper' part (moving targets, teams; default 1000; 0 skips it)")
     p.add_argument("--large-episodes", type=int, default=1000, help="paired episodes of the large set on which every claim's comparison is also made (default 1000; smaller only for a quick test)")
+    p.add_argument("--learner-runs", default=None, metavar="DIR", help="the --out-dir of an algorithm_comparison sweep: adds the algorithm comparison's verdicts (section V-B) to the report")
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("plot", help="draw one of the paper's figures", description="Draw one figure (PNG and SVG).")
@@ -527,7 +528,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     report = reproduce.reproduce(
         out=args.out, episodes=args.episodes, overwrite=args.overwrite, retrain=args.retrain,
         reps=args.bootstrap_reps, study_episodes=args.study_episodes, workers=args.workers, progress=_info,
-        beyond_episodes=args.beyond_episodes, large_episodes=args.large_episodes,
+        beyond_episodes=args.beyond_episodes, large_episodes=args.large_episodes, learner_runs=args.learner_runs,
     )
     import json
     from pathlib import Path

@@ -225,10 +225,11 @@ def aggregate(runs: Sequence[LearnerRun], reps: int = 2000) -> dict[str, Any]:
 
 
 def _verdict(per_metric: dict[str, bool]) -> str:
+    """The reproduce report's verdict words (``reproduce.verdict_class``)."""
     if all(per_metric.values()):
-        return "reproduced"
+        return "reproduces"
     if not any(per_metric.values()):
-        return "not reproduced"
+        return "does not reproduce"
     return "depends on the metric"
 
 
@@ -257,6 +258,32 @@ def claims(agg: dict[str, Any]) -> list[dict[str, Any]]:
             "support": support, "verdict": _verdict(support),
         })
     return result
+
+
+CLAIM_PAPER = {  # what the paper shows for each claim (section V-B), beside the measured numbers
+    "saca": "SAC(a) above DDPG and TD3 in every test's reward and error curves (2M episodes, Figs. 2-3)",
+    "sacc": "SAC(c) reaches the lowest error on Test 2b (Fig. 3)",
+}
+
+
+def claim_rows(summary: dict[str, Any]) -> list[dict[str, str]]:
+    """The claims as rows of the reproduce report: claim, paper, measured, verdict."""
+    rows = []
+    for claim in summary["claims"]:
+        learner = "saca" if claim["claim"].startswith("SAC(a)") else "sacc"
+        failing = [METRIC_LABELS[m] for m, ok in claim["support"].items() if not ok]
+        test = "all" if learner == "saca" else "test2b"
+        iqms = ", ".join(
+            f"{LEARNER_LABELS[l]} {_ci(summary['iqm'][l]['steady_pooled_iqm_m'][test])}" for l in summary["learners"]
+        )
+        measured = (
+            f"{len(claim['support']) - len(failing)} of {len(claim['support'])} metrics support it"
+            + (f" (not: {'; '.join(failing)})" if failing else "")
+            + f"; steady-state eval error (m), IQM over seeds{' and tests' if test == 'all' else ' on Test 2b'}: {iqms}; "
+            f"{summary['meta']['train_episodes']} training episodes per run"
+        )
+        rows.append({"claim": claim["claim"], "paper": CLAIM_PAPER[learner], "measured": measured, "verdict": claim["verdict"]})
+    return rows
 
 
 def write_scores_csv(runs: Sequence[LearnerRun], path: Path) -> None:
@@ -348,7 +375,7 @@ def render_report(runs: Sequence[LearnerRun], agg: dict[str, Any], meta: dict[st
         "## Verdicts",
         "",
         "A metric supports a claim where every comparison it makes has the lower IQM over seeds and a probability of "
-        "improvement above 1/2; a claim is reproduced only if every metric supports it.",
+        "improvement above 1/2; a claim reproduces only if every metric supports it, and does not if none does.",
         "",
         "| claim | verdict | " + " | ".join(METRIC_LABELS[m] for m in METRICS) + " |",
         "|---|---|" + "---|" * len(METRICS),

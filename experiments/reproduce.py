@@ -59,9 +59,13 @@ SHIP_FILES = ("config.toml", "provenance.json", "metrics.jsonl", "checkpoints/fi
 
 REPORT_MARKER = ".rostrack-reproduce"  # marks a folder `reproduce` wrote, which a later run may replace
 # What the report does not test, said in the report itself.
-NOT_TESTED = (
+ALGORITHM_COMPARISON_NOT_RUN = (
     "the algorithm comparison (section V-B, Figs. 2-3: SAC(a) outperforms DDPG and TD3; SAC(c) best on Test 2b): "
-    "it needs 4 learners x 3 reward tests x several seeds (issue 14)",
+    "it needs the 60 runs of `rostrack sweep algorithm_comparison --grid algo.preset=ddpg,td3,sacc,saca "
+    "--grid env.preset=test1,test2a,test2b --seeds 1..5 --out-dir runs/algocmp` (about 45 min on 2 cores); "
+    "`--learner-runs runs/algocmp` adds their verdicts here. Measured verdicts: docs/reproduction.md, \"Algorithm comparison\""
+)
+NOT_TESTED = (
     "the paper's training budget: the shipped policies trained for minutes on 2 CPU cores (their TRAINED.md "
     "gives episodes and wall time), against the paper's 2M episodes; a gap to the paper can be the budget",
     "the sea trials (section VI)",
@@ -178,12 +182,16 @@ def reproduce(
     seed: int = EVAL_SEED,
     beyond_episodes: int = 1000,
     large_episodes: int = 1000,
+    learner_runs: str | Path | None = None,
 ) -> str:
     """Run the main job into ``out`` and return report.md's text (module docstring).
 
     ``large_episodes``: the paired episodes of the large evaluation set on which every comparison
     is also made (seeds ``seed .. seed + large_episodes - 1``; the paper's ``episodes`` are its
     first ones). At least 1000 for the report's verdicts; smaller only to test the job quickly.
+    ``learner_runs``: the folder of an ``algorithm_comparison`` sweep; its runs are compared
+    (``experiments.learner_comparison``, each on ``large_episodes`` episodes) into ``learners/``
+    and its claims join the report's.
     """
     from experiments import metrics, plots, reporting, studies, training
     from experiments.compare import env_differences, run_protocol
@@ -193,6 +201,10 @@ def reproduce(
 
     if isinstance(large_episodes, bool) or not isinstance(large_episodes, int) or large_episodes < 1:
         raise UserError(f"large_episodes={large_episodes!r} is invalid; allowed: an integer >= 1 (1000 for the report's verdicts)")
+    if learner_runs is not None:
+        from experiments.learner_comparison import find_runs
+
+        find_runs([learner_runs])  # a wrong folder is refused now, not after the rest of the job
     progress = progress or _progress_default
     start = time.perf_counter()
     if (Path(out) / REPORT_MARKER).is_file():
@@ -301,6 +313,13 @@ def reproduce(
     figs["errors_200m"] = plots.error_per_step({r.name: r.errors for r in res200}, figures / "fig7b_error_per_step_200m", title=f"200 m depth: {episodes} paired episodes")
     report["figures"] = figs
     report["claims"] = claims(report["comparisons"], report["steady_200m"], shapes, study, {"paper": episodes, "large": large_episodes})
+    if learner_runs is not None:
+        from experiments.learner_comparison import claim_rows, compare_learners
+
+        progress(f"algorithm comparison: the runs in {learner_runs}")
+        learners = compare_learners([learner_runs], out / "learners", episodes=large_episodes, reps=min(reps, LARGE_SET_REPS), progress=progress)
+        report["algorithm_comparison"] = {"runs": str(learner_runs), "claims": learners["claims"], "meta": learners["meta"]}
+        report["claims"] += claim_rows(learners)
     beyond_text = ""
     if beyond_episodes:
         from experiments.beyond import beyond_the_paper
@@ -554,7 +573,12 @@ def render_report(report: dict, out: Path, labels: dict, study: Any) -> str:
         "[docs/reproduction.md](../../docs/reproduction.md) (in the repository). Not tested here:",
         "",
     ]
-    lines += [f"- {item}" for item in NOT_TESTED]
+    not_tested = NOT_TESTED if "algorithm_comparison" in report else (ALGORITHM_COMPARISON_NOT_RUN, *NOT_TESTED)
+    lines += [f"- {item}" for item in not_tested]
+    if "algorithm_comparison" in report:
+        lines += ["", f"The algorithm comparison's claims come from the runs in `{report['algorithm_comparison']['runs']}`; "
+                  "its whole report (IQMs over seeds, probabilities of improvement, performance profiles, learning curves): "
+                  "[learners/report.md](learners/report.md)."]
     lines += ["", "## Test 2b, 15 m depth (Fig. 7)", "", reporting.summary_tables(report["test2b_15m"])]
     lines.append(reporting.figure_links(report["figures"]["errors_15m"], out, "Error per step, learned policies against the predefined path and the public code's controller (reference-orbit) (Fig. 7)"))
     lines.append(reporting.figure_links(report["figures"]["trajectories"], out, "Episode 0 of each policy: tracker (blue dots), estimates (red squares), target (star) (Fig. 4)"))

@@ -46,6 +46,7 @@ def test_reproduce_on_shipped_checkpoints(tmp_path):
     out = tmp_path / "rep"
     report = (out / "report.md").read_text()
     assert "The paper's claims beside ours" in report and "-17%" in report and "0.61" in report
+    assert "`--learner-runs runs/algocmp` adds their verdicts here" in report  # no comparison runs given
     for fig in ("fig2_3_training_curves", "fig4_trajectories", "fig5_loop_radius", "fig6_depth_trajectories", "fig7_error_per_step"):
         assert (out / "figures" / f"{fig}.png").is_file() and (out / "figures" / f"{fig}.svg").is_file(), fig
     summary = json.loads((out / "summary.json").read_text())

@@ -34,12 +34,12 @@ def ranked(order):
     return lambda learner, test, seed, metric: 1.0 + order.index(learner) + 0.01 * seed
 
 
-def test_a_claim_that_every_metric_supports_is_reproduced():
+def test_a_claim_that_every_metric_supports_reproduces():
     agg = lc.aggregate(synthetic_runs(ranked(["saca", "sacc", "td3", "ddpg"])), reps=200)
     verdicts = {c["claim"].split(" (")[0]: c["verdict"] for c in agg["claims"]}
     assert verdicts == {
-        "SAC(a) outperforms DDPG and TD3 on all reward tests": "reproduced",
-        "SAC(c) reaches the best accuracy on Test 2b": "not reproduced",  # SAC(a) is better still
+        "SAC(a) outperforms DDPG and TD3 on all reward tests": "reproduces",
+        "SAC(c) reaches the best accuracy on Test 2b": "does not reproduce",  # SAC(a) is better still
     }
     poi = agg["poi"]["saca>ddpg"]["steady_pooled_iqm_m"]
     assert poi["all"]["value"] == 1.0 and poi["test1"]["low"] == 1.0
@@ -60,7 +60,7 @@ def test_a_claim_that_one_metric_contradicts_depends_on_the_metric():
     a = claims["SAC(a) outperforms DDPG and TD3 on all reward tests"]
     assert a["verdict"] == "depends on the metric"
     assert [m for m, ok in a["support"].items() if not ok] == ["negated_training_reward"]
-    assert claims["SAC(c) reaches the best accuracy on Test 2b"]["verdict"] == "reproduced"
+    assert claims["SAC(c) reaches the best accuracy on Test 2b"]["verdict"] == "reproduces"
 
 
 def test_unequal_seeds_are_refused_by_name():
@@ -125,3 +125,24 @@ def test_sweep_then_compare_learners_end_to_end(tmp_path):
     for figure in ("learning_curves_episodes", "learning_curves_wall_time", "performance_profiles"):
         assert (out / "figures" / f"{figure}.png").stat().st_size > 0
     assert "## eval error, steps 126-200, pooled IQM (m)" in (out / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_reproduce_adds_the_comparisons_claims(tmp_path):
+    """`reproduce --learner-runs` compares a sweep's runs and puts both claims in its table."""
+    tiny = ["run.episodes=8", "run.log_every=4", "algo.random_episodes=4", "env.max_cycles=12", "eval.episodes=2"]
+    command = [sys.executable, "-m", "experiments.cli"]
+    subprocess.run([*command, "sweep", "algorithm_comparison", "--grid", "algo.preset=ddpg,td3,sacc,saca", "--grid", "env.preset=test2b",
+                    "--seeds", "1..2", "--workers", "1", "--out-dir", str(tmp_path / "runs"), *(w for s in tiny for w in ("--set", s))],
+                   check=True, capture_output=True, text=True)
+    with pytest.raises(subprocess.CalledProcessError) as refused:
+        subprocess.run([*command, "reproduce", "--learner-runs", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r0")], check=True, capture_output=True, text=True)
+    assert "nowhere: not a folder" in refused.value.stderr and not (tmp_path / "r0").exists()  # refused before the job
+    done = subprocess.run([*command, "reproduce", "--episodes", "2", "--large-episodes", "3", "--bootstrap-reps", "20", "--study-episodes", "1",
+                           "--beyond-episodes", "0", "--learner-runs", str(tmp_path / "runs"), "--out", str(tmp_path / "rep")],
+                          check=True, capture_output=True, text=True)
+    assert "SAC(a) outperforms DDPG and TD3 on all reward tests" in done.stdout
+    assert "SAC(c) reaches the best accuracy on Test 2b" in done.stdout
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert "[learners/report.md](learners/report.md)" in report and "adds their verdicts here" not in report
+    assert (tmp_path / "rep" / "learners" / "summary.json").is_file()
