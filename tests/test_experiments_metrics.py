@@ -93,14 +93,14 @@ def test_against_rliable():
     assert metrics.iqm(a) == pytest.approx(rliable_metrics.aggregate_iqm(a))
     # rliable's PoI is higher-is-better P(X > Y): ours on errors is its value on negated scores.
     assert metrics.probability_of_improvement(a, b) == pytest.approx(rliable_metrics.probability_of_improvement(-a, -b))
-    point, interval = rly.get_interval_estimates({"a": a}, lambda x: np.array([rliable_metrics.aggregate_iqm(x)]), reps=2000)
-    ours = metrics.iqm_ci(a, reps=2000, seed=0)
+    point, interval = rly.get_interval_estimates({"a": a}, lambda x: np.array([rliable_metrics.aggregate_iqm(x)]), reps=500)
+    ours = metrics.iqm_ci(a, reps=500, seed=0)
     assert ours.value == pytest.approx(point["a"][0])
     assert abs(ours.low - interval["a"][0, 0]) < 0.1 * ours.value
     assert abs(ours.high - interval["a"][1, 0]) < 0.1 * ours.value
-    pairs = {"a,b": (-a, -b)}
-    p_point, p_interval = rly.get_interval_estimates(pairs, rliable_metrics.probability_of_improvement, reps=1000)
-    poi = metrics.poi_ci(a, b, reps=1000, seed=0)
+    pairs = {"a,b": (-a[:, :2], -b[:, :2])}  # two tasks: rliable's PoI bootstrap is a Python loop (~40 ms a replicate here)
+    p_point, p_interval = rly.get_interval_estimates(pairs, rliable_metrics.probability_of_improvement, reps=300)
+    poi = metrics.poi_ci(a[:, :2], b[:, :2], reps=300, seed=0)
     assert poi.value == pytest.approx(float(np.ravel(p_point["a,b"])[0]))
     assert abs(poi.low - float(np.ravel(p_interval["a,b"][0])[0])) < 0.05
     assert abs(poi.high - float(np.ravel(p_interval["a,b"][1])[0])) < 0.05

@@ -146,3 +146,21 @@ def test_reproduce_adds_the_comparisons_claims(tmp_path):
     report = (tmp_path / "rep" / "report.md").read_text()
     assert "[learners/report.md](learners/report.md)" in report and "adds their verdicts here" not in report
     assert (tmp_path / "rep" / "learners" / "summary.json").is_file()
+
+
+def test_aggregates_agree_with_rliable():
+    """The comparison's IQM, probability of improvement and performance profile over a
+    ``[seeds, tests]`` matrix are rliable's (on negated scores: rliable is higher-is-better)."""
+    rliable_metrics = pytest.importorskip("rliable.metrics")
+    from rliable import library as rly
+
+    from experiments import metrics
+
+    rng = np.random.default_rng(3)
+    a, b = rng.gamma(2.0, size=(5, 3)), rng.gamma(2.5, size=(5, 3))
+    assert metrics.iqm(a) == pytest.approx(rliable_metrics.aggregate_iqm(a))
+    assert metrics.probability_of_improvement(a, b) == pytest.approx(rliable_metrics.probability_of_improvement(-a, -b))
+    taus = np.array([0.7, 1.3, 2.1, 4.4])  # none equal to a score: <= and rliable's strict > agree
+    ours = lc.performance_profile(a, taus, reps=50)["share"]
+    theirs, _ = rly.create_performance_profile({"a": -a}, -taus, reps=50)
+    assert ours == pytest.approx(theirs["a"])
