@@ -13,18 +13,22 @@ A checkpoint records the env (``config.env_id``, ``config.env_kwargs``): ``SAC.l
 goes on training on that env, and ``predict`` of a residual learner returns the env's action. Every
 file carries a SHA-256 digest checked on load (``CorruptCheckpointError`` if it does not match).
 
-Layout: ``base.py`` (config fields, loop, acting, checkpoints), one file per algorithm
-(``ddpg.py``, ``td3.py``, ``sac.py``), ``networks.py``, ``optim.py``, ``buffer.py``, ``noise.py``,
-``schedules.py``, ``multiagent.py`` (parameter sharing / centralised critics), ``logger.py``,
-``checkpoint.py``, ``envs.py`` (Gymnasium adapter and a toy task).
+Layout: ``base.py`` (config fields, the loop, acting, logging rows, NaN checks), ``state.py``
+(checkpoint state, save/load/resume, sync points), ``validation.py`` (field checks), one file per
+algorithm holding its whole gradient step (``ddpg.py``, ``td3.py``, ``sac.py``) and ``updates.py``
+(the pieces they share: TD target, critic fit, delays), ``networks.py``, ``optim.py``,
+``buffer.py``, ``noise.py``, ``schedules.py``, ``multiagent.py`` (parameter sharing / centralised
+critics), ``logger.py``, ``checkpoint.py``, ``envs.py`` (the vector env interface, ``EnvSpec``,
+Gymnasium adapter and a toy task).
 """
 
-from algorithms.base import EnvSpec, NonFiniteLossError, OffPolicyConfig, OffPolicyLearner, read_checkpoint
+from algorithms.base import NonFiniteLossError, OffPolicyConfig, OffPolicyLearner
 from algorithms.checkpoint import CorruptCheckpointError, latest_checkpoint
 from algorithms.ddpg import DDPG, DDPGConfig
-from algorithms.envs import GymVectorEnv, TargetMatchVectorEnv, make_vector_env
-from algorithms.schedules import BatchSizeSchedule, ExponentialDecay
+from algorithms.envs import EnvSpec, GymVectorEnv, TargetMatchVectorEnv, make_vector_env
 from algorithms.sac import SAC, SACConfig
+from algorithms.schedules import BatchSizeSchedule, ExponentialDecay
+from algorithms.state import read_checkpoint
 from algorithms.td3 import TD3, TD3Config
 
 ALGORITHMS: dict[str, type[OffPolicyLearner]] = {"ddpg": DDPG, "td3": TD3, "sac": SAC}

@@ -1,4 +1,4 @@
-"""What DDPG, TD3 and SAC share: the config fields, the training loop, acting, checkpoints, logging.
+"""What DDPG, TD3 and SAC share: the config fields, the training loop, acting, logging, NaN checks.
 
 The loop (``OffPolicyLearner.learn``) follows the paper (Table I) and the public code (reference
 section 3), with per-env auto-reset instead of the public code's "any env done stops all 8":
@@ -14,37 +14,14 @@ section 3), with per-env auto-reset instead of the public code's "any env done s
    every 200,000 episodes up to 2048); updates start as soon as the buffer holds one batch, during
    the random phase too (as the public code does);
 5. every ``log_every_episodes`` write a row of scalars (``algorithms.logger``) and call the callback;
-6. every ``checkpoint_every_episodes`` write a checkpoint.
+6. every ``checkpoint_every_episodes`` write a checkpoint (``algorithms.state``; for an env without
+   ``get_state`` also a sync point).
 
 ``learn`` drives ``learning``, a generator that runs steps 1-6 but yields each due update round for
 its caller to train: ``learn`` trains it at once, ``algorithms.seeds.SeedEnsemble`` trains the due
-rounds of several seeds' loops as one batched update.
-
-Resuming. A checkpoint holds the learner config (with ``env_id`` and ``env_kwargs``: the env it
-trains on, so ``load`` rebuilds exactly that env), networks, optimisers, log alpha, counters (with
-``elapsed_s``, the wall seconds spent in ``learn`` over all sessions), every generator state
-(replay sampling, random actions, noise, torch sampling), the episode statistics and, unless
-``checkpoint_replay_buffer=False``, the replay buffer. If the env offers ``get_state()`` /
-``set_state()`` (``rostrack_mpe``'s vector env does), its state and the current observations go in
-too, and a resumed run continues the uninterrupted one bit for bit (on CPU). An env without them
-cannot be restored mid-episode, so for such envs every checkpoint is a *sync point*: right after
-writing it the loop resets all env rows with a seed derived from ``(seed, checkpoint number)``, in
-the uninterrupted run as in a resumed one, and the two again agree bit for bit. The episodes
-running at that moment are dropped from the statistics (their transitions stay in the buffer).
-Scheduled checkpoints are sync points even when no checkpoint directory is given, so the learning
-curve does not depend on whether checkpoints are written. With a directory, ``learn()`` also writes
-a checkpoint when it returns (for such envs one more sync point, so that continuing in the same
-process and resuming from that file agree). ``save()`` outside the loop stores the same state; for
-an env without ``get_state`` the learner loaded from it starts the next sync point's episodes.
-
-Reading a checkpoint (``read_checkpoint``) verifies its digest (``algorithms.checkpoint``), its
-keys and that its weights are finite; anything else is a one-line ``CorruptCheckpointError``. A
-resume whose newest checkpoint is damaged sets that file aside (``.damaged``), says so, and
-continues from the newest intact one; a resume whose env or config differs from the checkpoint's
-is refused, naming the fields. Learner-state formats (``CHECKPOINT_FORMAT``, the payload's
-``format`` key): 2 records the env and ``elapsed_s``; 1 (no file header, no ``elapsed_s``,
-``env_kwargs={}``) still loads for ``predict``, with ``load(path, env_kwargs=...)`` giving the env
-it was trained on, and cannot be resumed.
+rounds of several seeds' loops as one batched update. Each algorithm's gradient step (its file)
+decides when its actor and targets move (``algorithms.updates.actor_due`` / ``targets_due``);
+saving, loading and resuming are ``algorithms.state``'s.
 
 A loss or a network's parameters that turn NaN or infinite stop training with
 ``NonFiniteLossError`` (naming the gradient step and the loss or network); both are checked once per
@@ -69,20 +46,15 @@ import numpy as np
 import torch
 
 from algorithms import checkpoint as ckpt
+from algorithms.envs import EnvSpec, make_vector_env, residual_composer
 from algorithms.logger import EpisodeStats, Progress, TrainLogger
 from algorithms.multiagent import MULTI_AGENT_MODES, TorchBatch, make_layout
 from algorithms.networks import FlatParameters
 from algorithms.schedules import BatchSizeSchedule
+from algorithms.state import Checkpointing
+from algorithms.validation import check_bool, check_choice, check_float, check_int, is_int_at_least
 
 DELAY_UNITS = ("gradient_step", "update_round")
-VECTOR_ENV_ATTRIBUTES = ("num_envs", "num_agents", "single_observation_space", "single_action_space", "reset", "step")
-CHECKPOINT_FORMAT = 2
-READABLE_FORMATS = (1, 2)
-ENV_FIELDS = ("env_id", "env_kwargs")  # the config fields that define the env (compared by algorithms.envs)
-STATE_KEYS = (
-    "format", "algorithm", "config", "spec", "networks", "optimizers", "extra", "counters", "rng", "stats",
-    "loss_sums", "loss_counts", "obs", "env_state", "replay_buffer",
-)  # fmt: skip
 
 Callback = Callable[["OffPolicyLearner", dict], Any]
 
@@ -98,37 +70,6 @@ class NonFiniteLossError(RuntimeError):
             f"{what} at gradient step {step}; training stopped "
             "(the last checkpoint on disk, if any, predates this step and is intact)"
         )
-
-
-# --- validation helpers: each raises ValueError naming the field and the allowed range
-
-
-def is_int_at_least(value, low: int) -> bool:
-    """``value`` is an integer (not a bool) >= ``low``."""
-    return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= low
-
-
-def check_int(cfg, name: str, low: int, high: int | None = None) -> None:
-    value = getattr(cfg, name)
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (high is not None and value > high):
-        allowed = f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
-        raise ValueError(f"{name}={value!r} is invalid; allowed: {allowed}")
-
-
-def check_float(cfg, name: str, low: float, high: float, low_open: bool = False, high_open: bool = False) -> None:
-    value = getattr(cfg, name)
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok:
-        ok = (value > low if low_open else value >= low) and (value < high if high_open else value <= high)
-    if not ok:
-        interval = f"{'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
-        raise ValueError(f"{name}={value!r} is invalid; allowed: a finite number in {interval}")
-
-
-def check_choice(cfg, name: str, choices: tuple[str, ...]) -> None:
-    value = getattr(cfg, name)
-    if value not in choices:
-        raise ValueError(f"{name}={value!r} is invalid; allowed: {', '.join(map(repr, choices))}")
 
 
 @dataclass(frozen=True)
@@ -228,8 +169,7 @@ class OffPolicyConfig:
         check_int(self, "error_tail_steps", 1)
         check_int(self, "checkpoint_every_episodes", 1)
         check_int(self, "keep_checkpoints", 1)
-        if not isinstance(self.checkpoint_replay_buffer, bool):
-            raise ValueError(f"checkpoint_replay_buffer={self.checkpoint_replay_buffer!r} is invalid; allowed: True or False")
+        check_bool(self, "checkpoint_replay_buffer")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -247,90 +187,11 @@ class OffPolicyConfig:
         return dataclasses.replace(self, **changes)
 
 
-@dataclass(frozen=True)
-class EnvSpec:
-    """The sizes a learner's networks are built for."""
-
-    obs_dim: int
-    action_dim: int
-    num_agents: int
-
-    @classmethod
-    def from_env(cls, env) -> EnvSpec:
-        missing = [name for name in VECTOR_ENV_ATTRIBUTES if not hasattr(env, name)]
-        if missing:
-            raise ValueError(
-                f"env {type(env).__name__} lacks {', '.join(missing)}: the learners need the vector env interface "
-                "of algorithms.envs (for a Gymnasium task, wrap it in algorithms.envs.GymVectorEnv)"
-            )
-        obs_space, act_space = env.single_observation_space, env.single_action_space
-        if len(obs_space.shape) != 1 or len(act_space.shape) != 1:
-            raise ValueError(
-                f"need flat Box spaces per tracker; got observation {obs_space.shape}, action {act_space.shape}"
-            )
-        if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
-            raise ValueError(
-                f"the learners act in [-1, 1]; this env's action space is {act_space} "
-                "(wrap it in algorithms.envs.GymVectorEnv, which rescales)"
-            )
-        return cls(int(obs_space.shape[0]), int(act_space.shape[0]), int(env.num_agents))
-
-
-def td_target(rewards: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor, gamma: float) -> torch.Tensor:
-    """y = r + gamma (1 - terminated) V(s'). A truncated (time-limit) transition is not terminated,
-    so it bootstraps from V(s') of its real last observation."""
-    return torch.addcmul(rewards, 1.0 - terminated, next_value, value=gamma)
-
-
-def mse_per_head(q: torch.Tensor, target: torch.Tensor, num_seeds: int = 1) -> torch.Tensor:
-    """Critic loss: the MSE of each head ``q [heads, K, B]`` to ``target [K, B]``, summed over heads
-    and trackers (each head's gradient is that of its own MSE), in one fused kernel. With a seed axis
-    (``K = num_seeds x policies``, ``algorithms.seeds``) one loss per seed, ``[num_seeds]``, each
-    summed over that seed's heads and rows only: the same elementwise gradient, and no seed's loss
-    sees another's."""
-    if num_seeds == 1:
-        return torch.nn.functional.mse_loss(q, target.expand_as(q), reduction="sum") / q.shape[-1]
-    squared = torch.nn.functional.mse_loss(q, target.expand_as(q), reduction="none")
-    return squared.view(q.shape[0], num_seeds, -1).sum((0, 2)) / q.shape[-1]
-
-
 def _derived_seed(seed: int, *keys: int) -> int:
     return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0])
 
 
-def read_checkpoint(path: str | os.PathLike) -> dict:
-    """The learner state in checkpoint file ``path``, verified: digest (format 2), keys, a known
-    format and finite weights; ``CorruptCheckpointError`` (one line, naming the file) otherwise."""
-    path = Path(path)
-    state = ckpt.from_saveable(ckpt.load(path))
-    missing = [key for key in STATE_KEYS if key not in state] if isinstance(state, dict) else list(STATE_KEYS)
-    if missing:
-        raise ckpt.CorruptCheckpointError(path, f"it holds no learner state (missing {', '.join(missing)})")
-    if state["format"] not in READABLE_FORMATS:
-        readable = " and ".join(map(str, READABLE_FORMATS))
-        raise ValueError(f"checkpoint {path} has learner-state format {state['format']!r}; this code reads {readable}")
-    for name, weights in state["networks"].items():
-        if not (isinstance(weights, torch.Tensor) and bool(torch.isfinite(weights).all())):
-            raise ckpt.CorruptCheckpointError(path, f"non-finite weights in {name}")
-    return state
-
-
-def newest_intact_checkpoint(directory: str | os.PathLike) -> tuple[Path, dict, list[ckpt.CorruptCheckpointError]] | None:
-    """The newest checkpoint in ``directory`` that reads intact, its state, and the errors of the
-    newer ones that did not; None if there is no checkpoint. A ValueError if none is intact."""
-    damaged: list[ckpt.CorruptCheckpointError] = []
-    found = ckpt.list_checkpoints(directory)
-    for path in reversed(found):
-        try:
-            return path, read_checkpoint(path), damaged
-        except ckpt.CorruptCheckpointError as exc:
-            damaged.append(exc)
-    if damaged:
-        raise ValueError(f"cannot resume: no intact checkpoint in {directory} ({'; '.join(map(str, damaged))})")
-    return None
-
-
-class OffPolicyLearner:
+class OffPolicyLearner(Checkpointing):
     """Base of DDPG, TD3 and SAC: builds the learner for an env, runs the loop, acts, saves, loads.
 
     ``env`` is a vector env with the ``rostrack_mpe.tracking_v0.vector_env`` interface, or a
@@ -367,8 +228,6 @@ class OffPolicyLearner:
             spec = env_spec
             self._check_env_rows(self.env)
         self.spec = spec
-        from algorithms.envs import residual_composer
-
         # predict's actor output -> the env's action (a residual env's base path plus the correction)
         self.to_env_action = residual_composer(config.env_id, config.env_kwargs)
         self.layout = make_layout(config.multi_agent, spec.num_agents, spec.obs_dim, spec.action_dim, self.device, num_seeds)
@@ -425,27 +284,10 @@ class OffPolicyLearner:
         """Every parameter buffer's data by name: checked after each round."""
         return {name: flat.data for name, (flat, _) in self._flat_parameters().items()}
 
-    def _seed_sum(self, per_member: torch.Tensor) -> torch.Tensor:
-        """A loss term per ensemble member ``[K]`` summed into the loss: a scalar, or with a seed axis
-        one loss per seed ``[num_seeds]`` (each seed's gradient is its own loss's)."""
-        if self.num_seeds == 1:
-            return per_member.sum()
-        return per_member.view(self.num_seeds, -1).sum(1)
-
-    def _gradient_step(self, batch: TorchBatch, update_actor: bool) -> dict[str, torch.Tensor]:
-        """One gradient step; returns the detached losses by name."""
-        raise NotImplementedError
-
-    def _fit_critic(self, batch: TorchBatch, target: torch.Tensor) -> torch.Tensor:
-        """One critic step on the TD ``target`` (every critic head regressed to it); the loss."""
-        q = self.critic(batch.critic_input)
-        critic_loss = mse_per_head(q, target, self.num_seeds)
-        self.critic_optim.zero_grad()
-        critic_loss.sum().backward()
-        self.critic_optim.step()
-        return critic_loss.detach()
-
-    def _update_targets(self) -> None:
+    def _gradient_step(self, batch: TorchBatch, last_of_round: bool) -> dict[str, torch.Tensor]:
+        """One gradient step, the algorithm's whole update: the critic, the actor when it is due
+        (``updates.actor_due``), the targets when they are (``updates.targets_due``, which needs
+        ``last_of_round``); returns the detached losses by name."""
         raise NotImplementedError
 
     def _policy(self, obs: np.ndarray, mode: str) -> np.ndarray:
@@ -471,8 +313,6 @@ class OffPolicyLearner:
     # --- env handling
 
     def _make_env(self):
-        from algorithms.envs import make_vector_env
-
         return make_vector_env(self.config.env_id, self.config.num_envs, **self.config.env_kwargs)
 
     def _check_env_rows(self, env) -> None:
@@ -643,19 +483,6 @@ class OffPolicyLearner:
             self._elapsed_s, self._learn_started = self.elapsed_s, None
             logger.close()
 
-    def check_resume(self, checkpoint_dir: str | os.PathLike) -> Path | None:
-        """The checkpoint ``learn(resume=True)`` would continue from, or None if the folder holds
-        none; raises what that resume would (damaged checkpoints only if none is intact, another
-        algorithm, config or env). Lets a caller refuse before it writes anything."""
-        found = self._resume_point(checkpoint_dir)
-        return None if found is None else found[0]
-
-    def _resume_point(self, checkpoint_dir: str | os.PathLike):
-        found = newest_intact_checkpoint(checkpoint_dir)
-        if found is not None:
-            self._check_compatible(found[1], found[0])
-        return found
-
     def _collect_step(self, env) -> int:
         """Act, step the env, store the transitions; returns the number of episodes that finished."""
         obs = self._obs
@@ -694,7 +521,8 @@ class OffPolicyLearner:
 
         Actor (and target) updates follow ``policy_delay`` counted in gradient steps, or, with
         ``delay_unit="update_round"``, in rounds (the actor trains in every ``policy_delay``-th round
-        and the targets are soft-updated once at the end of every round, as the public code does).
+        and the targets are soft-updated once at the end of every round, as the public code does);
+        each algorithm's ``_gradient_step`` asks ``algorithms.updates.actor_due`` and ``targets_due``.
         """
         if not is_int_at_least(gradient_steps, 1):
             raise ValueError(f"gradient_steps={gradient_steps!r} is invalid; allowed: an integer >= 1")
@@ -706,20 +534,12 @@ class OffPolicyLearner:
     def _train_round(self, gradient_steps: int, batch_size: int) -> dict[str, list[tuple[int, torch.Tensor]]]:
         """``train`` without the checks and the loss bookkeeping: the round's losses by name, each a
         list of ``(gradient step, loss)`` (a loss is ``[num_seeds]`` with a seed axis)."""
-        cfg = self.config
-        per_round = cfg.delay_unit == "update_round"
-        actor_round = self.num_rounds % cfg.policy_delay == 0
         losses: dict[str, list[tuple[int, torch.Tensor]]] = {}
-        for _ in range(gradient_steps):
+        for step in range(1, gradient_steps + 1):
             self.num_gradient_steps += 1
-            update_actor = actor_round if per_round else self.num_gradient_steps % cfg.policy_delay == 0
             batch = self.layout.sample(self.replay_buffer, batch_size, self.device)
-            for name, value in self._gradient_step(batch, update_actor).items():
+            for name, value in self._gradient_step(batch, last_of_round=step == gradient_steps).items():
                 losses.setdefault(name, []).append((self.num_gradient_steps, value))
-            if update_actor and not per_round:
-                self._update_targets()
-        if per_round:
-            self._update_targets()
         self.num_rounds += 1
         return losses
 
@@ -771,18 +591,6 @@ class OffPolicyLearner:
         clock.update(time=now, env_steps=self.num_env_steps, gradient_steps=self.num_gradient_steps)
         return row
 
-    def _checkpoint(self, checkpoint_dir: str | os.PathLike | None) -> Path | None:
-        """Write a checkpoint (if a directory is given) and return its path; for envs without
-        get_state, also a sync point."""
-        path = None
-        if checkpoint_dir is not None:
-            path = ckpt.atomic_save(self._state_dict(), ckpt.checkpoint_path(checkpoint_dir, self.num_episodes))
-            ckpt.prune(checkpoint_dir, self.config.keep_checkpoints)
-        if not self.env_is_stateful:
-            self._sync_index += 1
-            self._reset_env()
-        return path
-
     # --- acting
 
     def _act(self, obs: np.ndarray, mode: str) -> np.ndarray:
@@ -814,151 +622,3 @@ class OffPolicyLearner:
         if self.to_env_action is not None:
             actions = self.to_env_action(batched, actions)
         return actions.reshape(array.shape[:-1] + (self.spec.action_dim,))
-
-    # --- checkpoints
-
-    def save(self, path: str | os.PathLike, include_replay_buffer: bool | None = None) -> Path:
-        """Write everything needed to continue training to ``path``, atomically."""
-        return ckpt.atomic_save(self._state_dict(include_replay_buffer), path)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike, env=None, *, env_kwargs: dict | None = None) -> OffPolicyLearner:
-        """A learner from a checkpoint file, or from the newest checkpoint in a directory.
-
-        Without ``env`` the learner can ``predict`` at once; ``learn`` builds the env the checkpoint
-        records (``config.env_id``, ``config.env_kwargs``). ``env_kwargs`` is the env of a format-1
-        checkpoint, which records none (without it such a learner refuses to ``learn``); for a
-        format-2 one it must describe the recorded env (a check, e.g. against a run's config file).
-        """
-        path = ckpt.resolve(path)
-        return cls._from_state(read_checkpoint(path), path, env, env_kwargs)
-
-    @classmethod
-    def _from_state(cls, state: dict, path: Path, env=None, env_kwargs: dict | None = None) -> OffPolicyLearner:
-        """A learner from the verified checkpoint ``state`` read from ``path``."""
-        from algorithms.envs import env_differences
-
-        if state["algorithm"] != cls.name:
-            raise ValueError(f"{path} holds a {state['algorithm']!r} learner, not {cls.name!r}")
-        config = state["config"]
-        if env_kwargs is not None and state["format"] == 1:
-            config = {**config, "env_kwargs": env_kwargs}
-        elif env_kwargs is not None:
-            differing = env_differences((config["env_id"], config["env_kwargs"]), (config["env_id"], env_kwargs))
-            if differing:
-                raise ValueError(f"{path} records another env than the one given: it differs in {', '.join(differing)}")
-        learner = cls(cls.config_class.from_dict(config), env=env, spec=EnvSpec(**state["spec"]))
-        if state["format"] == 1 and env_kwargs is None and env is None:
-            learner._unknown_env = (
-                f"{path} is a format-1 checkpoint, which does not record its env; "
-                "pass env= or env_kwargs= to load() to train or save it"
-            )
-        learner._restore(state, path)
-        return learner
-
-    def _restore(self, state: dict, path: Path) -> None:
-        """``_load_state``, with a state that does not fit this learner reported as corrupt."""
-        try:
-            self._load_state(state)
-        except (KeyError, TypeError, RuntimeError, ValueError, IndexError) as exc:
-            detail = " ".join(str(exc).split())[:200]
-            reason = f"its state does not fit a {self.name} learner ({type(exc).__name__}: {detail})"
-            raise ckpt.CorruptCheckpointError(path, reason) from None
-
-    def _check_compatible(self, state: dict, path: Path) -> None:
-        """Refuse to resume from ``state`` (read from ``path``) unless algorithm, env, config and sizes are this learner's."""
-        from algorithms.envs import env_differences
-
-        if state["algorithm"] != self.name:
-            raise ValueError(f"the checkpoint holds a {state['algorithm']!r} learner, not {self.name!r}")
-        saved = state["config"]
-        if state["format"] == 1:
-            raise ValueError(
-                f"cannot resume from {path}: a format-1 checkpoint does not record its env; "
-                "load it with load(path, env_kwargs=...) and call learn() on that learner"
-            )
-        mine = self.config.to_dict()
-        differing = env_differences((saved["env_id"], saved["env_kwargs"]), (mine["env_id"], mine["env_kwargs"]))
-        if differing:
-            raise ValueError(f"cannot resume: the checkpoint's env differs in {', '.join(differing)}")
-        keys = (set(mine) | set(saved)) - set(ENV_FIELDS)
-        differing = sorted(k for k in keys if mine.get(k) != saved.get(k))
-        if differing:
-            raise ValueError(f"cannot resume: the checkpoint's config differs in {differing}")
-        if EnvSpec(**state["spec"]) != self.spec:
-            raise ValueError(f"cannot resume: the checkpoint was built for {state['spec']}, the learner for {self.spec}")
-
-    def _state_dict(self, include_replay_buffer: bool | None = None) -> dict:
-        if self._unknown_env is not None:
-            raise ValueError(self._unknown_env)  # a checkpoint it wrote would claim env_kwargs={}
-        for name, net in self._networks().items():
-            if not bool(torch.isfinite(net.flat.data).all()):
-                raise RuntimeError(f"refusing to checkpoint non-finite parameters of {name}")
-        include = self.config.checkpoint_replay_buffer if include_replay_buffer is None else include_replay_buffer
-        # how a loaded learner gets its env back: the saved env state, or a reset with the seed of sync
-        # point ``sync_index`` (the next one, when the running episodes cannot be saved)
-        if self._pending_env_state is not None:
-            env_state, obs, sync_index = self._pending_env_state, self._obs, self._sync_index
-        elif self._obs is None:
-            env_state, obs, sync_index = None, None, self._sync_index
-        elif self.env_is_stateful:
-            env_state, obs, sync_index = self.env.get_state(), self._obs.copy(), self._sync_index
-        else:
-            env_state, obs, sync_index = None, None, self._sync_index + 1
-        state = {
-            "format": CHECKPOINT_FORMAT,
-            "algorithm": self.name,
-            "config": self.config.to_dict(),
-            "spec": dataclasses.asdict(self.spec),
-            "networks": {name: net.flat.data.detach().cpu().clone() for name, net in self._networks().items()},
-            "optimizers": {name: opt.state_dict() for name, opt in self._optimizers().items()},
-            "extra": self._extra_state(),
-            "counters": {
-                "num_episodes": self.num_episodes,
-                "num_env_steps": self.num_env_steps,
-                "num_gradient_steps": self.num_gradient_steps,
-                "num_rounds": self.num_rounds,
-                "rounds_accounted": self._rounds_accounted,
-                "log_index": self._log_index,
-                "checkpoint_index": self._checkpoint_index,
-                "sync_index": sync_index,
-                "elapsed_s": self.elapsed_s,
-            },
-            "rng": {
-                "torch": self.torch_generator.get_state(),
-                "actions": self.action_rng.bit_generator.state,
-                "explore": self.explore_rng.bit_generator.state,
-                "predict": self.predict_rng.bit_generator.state,
-            },
-            "stats": self.stats.state_dict(),
-            "loss_sums": {k: float(v) for k, v in self._loss_sums.items()},
-            "loss_counts": dict(self._loss_counts),
-            "obs": obs,
-            "env_state": env_state,
-            "replay_buffer": self.replay_buffer.state_dict() if include else None,
-        }
-        return ckpt.to_saveable(state)
-
-    def _load_state(self, state: dict) -> None:
-        for name, net in self._networks().items():
-            net.flat.data.copy_(state["networks"][name])
-        for name, opt in self._optimizers().items():
-            opt.load_state_dict(state["optimizers"][name])
-        self._load_extra_state(state["extra"])
-        c = state["counters"]
-        self.num_episodes, self.num_env_steps = c["num_episodes"], c["num_env_steps"]
-        self.num_gradient_steps, self.num_rounds = c["num_gradient_steps"], c["num_rounds"]
-        self._rounds_accounted, self._log_index = c["rounds_accounted"], c["log_index"]
-        self._checkpoint_index, self._sync_index = c["checkpoint_index"], c["sync_index"]
-        self._elapsed_s = float(c["elapsed_s"]) if state["format"] >= 2 else 0.0  # format 1 did not record it
-        self.torch_generator.set_state(state["rng"]["torch"])
-        self.action_rng.bit_generator.state = state["rng"]["actions"]
-        self.explore_rng.bit_generator.state = state["rng"]["explore"]
-        self.predict_rng.bit_generator.state = state["rng"]["predict"]
-        self.stats.load_state_dict(state["stats"])
-        self._loss_sums = {k: torch.tensor(v) for k, v in state["loss_sums"].items()}
-        self._loss_counts = dict(state["loss_counts"])
-        if state["replay_buffer"] is not None:
-            self.replay_buffer.load_state_dict(state["replay_buffer"])
-        self._obs = state["obs"]
-        self._pending_env_state = state["env_state"]

@@ -9,7 +9,7 @@ table, whose fields are again views.
 
 ``terminated`` and ``truncated`` are stored apart: a termination ends the return (no bootstrap), a
 time-limit truncation does not (the target bootstraps from ``next_obs``), see ``td_target`` in
-``algorithms.base``. The public code stores neither for time limits, so it bootstraps there too.
+``algorithms.updates``. The public code stores neither for time limits, so it bootstraps there too.
 
 What one row holds depends on the multi-tracker layout (``algorithms.multiagent``): one tracker's
 transition under parameter sharing, or the joint transition of all trackers for a centralised critic.

@@ -10,7 +10,7 @@ File format 2 (``FILE_FORMAT``): one ASCII header line, then the bytes of one ``
 ``CorruptCheckpointError`` naming the file, never a silently changed policy or a torch traceback. A
 file without the header is format 1 (rostrack before the digest: a bare ``torch.save`` file) and
 loads as before, unverified. What the payload of a learner holds is documented in
-``algorithms.base`` (its ``format`` key is the learner-state format, also 2).
+``algorithms.state`` (its ``format`` key is the learner-state format, also 2).
 
 Writes go to a temporary file in the target directory, flushed and fsynced, then renamed over the
 destination with ``os.replace`` (atomic on POSIX): a reader, or a run killed mid-write, sees the

@@ -9,6 +9,9 @@ tracking target copy. One gradient step:
     L_mu   = -mean Q(o, mu(o))            (+ actor_action_l2 * mean mu(o)^2, public code: 1e-3)
     theta' <- (1 - tau) theta' + tau theta   for both targets
 
+``DDPG._gradient_step`` is that step in that order; the actor step and the target updates follow
+``policy_delay`` / ``delay_unit`` (``algorithms.updates.actor_due``, ``targets_due``).
+
 Exploration: a = clip(mu(o) + scale * noise, -1, 1), ``noise`` Ornstein-Uhlenbeck (default, as
 Lillicrap et al. and the public code) or Gaussian, drawn independently per env row and tracker;
 ``scale`` = 0.5 * 0.9999^episodes (paper Table I: "actor exploration noise 0.5, noise reduction per
@@ -24,13 +27,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from algorithms.base import OffPolicyConfig, OffPolicyLearner, check_choice, check_float, check_int, td_target
-from algorithms.multiagent import TorchBatch
+from algorithms.base import OffPolicyConfig, OffPolicyLearner
 from algorithms.entities import EntityLearnerMixin, entity_sizes
+from algorithms.multiagent import TorchBatch
 from algorithms.networks import DeepSetsDeterministicActor, DeepSetsQEnsemble, DeterministicActor, QEnsemble, soft_update
 from algorithms.noise import make_noise
 from algorithms.optim import FlatAdam
 from algorithms.schedules import ExponentialDecay
+from algorithms.updates import actor_due, fit_critic, seed_sum, targets_due, td_target
+from algorithms.validation import check_choice, check_float, check_int
 
 NOISE_TYPES = ("ou", "gaussian")
 
@@ -111,33 +116,34 @@ class DDPG(EntityLearnerMixin, OffPolicyLearner):
     def _optimizers(self):
         return {"actor": self.actor_optim, "critic": self.critic_optim}
 
-    def _target_actions(self, next_obs: torch.Tensor) -> torch.Tensor:
-        return self.actor_target(next_obs)
-
-    def _gradient_step(self, batch: TorchBatch, update_actor: bool) -> dict[str, torch.Tensor]:
+    def _gradient_step(self, batch: TorchBatch, last_of_round: bool) -> dict[str, torch.Tensor]:
         cfg, layout = self.config, self.layout
         with torch.no_grad():
-            next_actions = self._target_actions(batch.actor_next_obs)
-            # min over the critic heads: the single head for DDPG, the twin minimum for TD3
-            next_q = self.critic_target(layout.critic_input(batch.critic_next_obs, next_actions)).amin(0)
+            next_actions = self.actor_target(batch.actor_next_obs)
+            next_q = self.critic_target(layout.critic_input(batch.critic_next_obs, next_actions)).amin(0)  # the one head
             target = td_target(batch.rewards, batch.terminated, next_q, cfg.gamma)
-        losses = {"critic_loss": self._fit_critic(batch, target)}
-
+        losses = {"critic_loss": fit_critic(self.critic, self.critic_optim, batch.critic_input, target, self.num_seeds)}
+        update_actor = actor_due(cfg, self.num_gradient_steps, self.num_rounds)
         if update_actor:
-            actions = self.actor(batch.actor_obs)
-            q_pi = self.critic(layout.actor_critic_input(batch.critic_obs, actions), detach_params=True)[0]
-            actor_loss = -self._seed_sum(q_pi.mean(-1))
-            if cfg.actor_action_l2:
-                actor_loss = actor_loss + cfg.actor_action_l2 * self._seed_sum(actions.square().mean((-2, -1)))
-            self.actor_optim.zero_grad()
-            actor_loss.sum().backward()
-            self.actor_optim.step()
-            losses["actor_loss"] = actor_loss.detach()
+            losses["actor_loss"] = self.deterministic_policy_step(batch)
+        if targets_due(cfg, update_actor, last_of_round):
+            soft_update(self.actor_target, self.actor, cfg.tau)
+            soft_update(self.critic_target, self.critic, cfg.tau)
         return losses
 
-    def _update_targets(self) -> None:
-        soft_update(self.actor_target, self.actor, self.config.tau)
-        soft_update(self.critic_target, self.critic, self.config.tau)
+    def deterministic_policy_step(self, batch: TorchBatch) -> torch.Tensor:
+        """One actor step on L_mu = -mean Q_1(o, mu(o)) (+ the action L2 term); the detached loss.
+        TD3's update calls it too: its actor climbs the first of its twin critics."""
+        cfg = self.config
+        actions = self.actor(batch.actor_obs)
+        q_pi = self.critic(self.layout.actor_critic_input(batch.critic_obs, actions), detach_params=True)[0]
+        actor_loss = -seed_sum(q_pi.mean(-1), self.num_seeds)
+        if cfg.actor_action_l2:
+            actor_loss = actor_loss + cfg.actor_action_l2 * seed_sum(actions.square().mean((-2, -1)), self.num_seeds)
+        self.actor_optim.zero_grad()
+        actor_loss.sum().backward()
+        self.actor_optim.step()
+        return actor_loss.detach()
 
     def _policy(self, obs: np.ndarray, mode: str) -> np.ndarray:
         return self.actor.act(obs)

@@ -7,7 +7,8 @@ act_dim]) -> obs, rewards [B, N], terminated [B, N], truncated [B, N], infos`` w
 auto-reset: rows that ended return the first observation of their next episode and
 ``infos["final_observation"]`` holds their last one. ``infos["error_m"]`` ([B, M], optional) is a
 per-step estimate error for the logs. Envs that also offer ``get_state()`` / ``set_state()`` are
-checkpointed mid-episode (see ``algorithms.base``).
+checkpointed mid-episode (see ``algorithms.state``). ``EnvSpec.from_env`` checks an env against
+this interface and gives the sizes a learner's networks are built for.
 
 ``GymVectorEnv`` puts any continuous-action Gymnasium task behind this interface (N = 1), and
 ``TargetMatchVectorEnv`` is a tiny task with a known optimal policy, for smoke and learning tests.
@@ -19,19 +20,51 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from algorithms.base import check_float, check_int
+from algorithms.validation import check_float, check_int
+
+VECTOR_ENV_ATTRIBUTES = ("num_envs", "num_agents", "single_observation_space", "single_action_space", "reset", "step")
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """The sizes a learner's networks are built for."""
+
+    obs_dim: int
+    action_dim: int
+    num_agents: int
+
+    @classmethod
+    def from_env(cls, env) -> EnvSpec:
+        missing = [name for name in VECTOR_ENV_ATTRIBUTES if not hasattr(env, name)]
+        if missing:
+            raise ValueError(
+                f"env {type(env).__name__} lacks {', '.join(missing)}: the learners need the vector env interface "
+                "of algorithms.envs (for a Gymnasium task, wrap it in algorithms.envs.GymVectorEnv)"
+            )
+        obs_space, act_space = env.single_observation_space, env.single_action_space
+        if len(obs_space.shape) != 1 or len(act_space.shape) != 1:
+            raise ValueError(
+                f"need flat Box spaces per tracker; got observation {obs_space.shape}, action {act_space.shape}"
+            )
+        if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
+            raise ValueError(
+                f"the learners act in [-1, 1]; this env's action space is {act_space} "
+                "(wrap it in algorithms.envs.GymVectorEnv, which rescales)"
+            )
+        return cls(int(obs_space.shape[0]), int(act_space.shape[0]), int(env.num_agents))
 
 
 class GymVectorEnv:
     """B copies of a Gymnasium env (``gymnasium.vector.SyncVectorEnv``, same-step auto-reset) as one
     tracker each. Actions in [-1, 1] are rescaled affinely to the env's Box bounds. No
-    ``get_state``: checkpoints of runs on it are sync points (``algorithms.base``)."""
+    ``get_state``: checkpoints of runs on it are sync points (``algorithms.state``)."""
 
     def __init__(self, env_id: str, num_envs: int = 8, **make_kwargs: Any):
         self.envs = gym.vector.SyncVectorEnv(

@@ -15,7 +15,9 @@ SAC(c) keeps alpha = 0.005 fixed (paper Table I). SAC(a) tunes log alpha with Ad
 initial alpha of 0.05 (the public code's ALPHA for SAC(a)) towards target entropy -dim(A) = -1
 (the public code reads an uninitialised tensor there, reference section 4.4). The critic target is
 the standard sampled one (the paper-era code; HEAD's clamp(mean)/log-std target is a bug).
-Evaluation acts with tanh(mean) (the public code uses clamp(mean, -1, 1)).
+Evaluation acts with tanh(mean) (the public code uses clamp(mean, -1, 1)). ``SAC._gradient_step``
+is that step in that order; the actor, alpha and target updates follow ``policy_delay`` /
+``delay_unit`` (``algorithms.updates.actor_due``, ``targets_due``).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from algorithms.base import OffPolicyConfig, OffPolicyLearner, check_float, td_target
+from algorithms.base import OffPolicyConfig, OffPolicyLearner
 from algorithms.ddpg import PUBLIC_CODE_COMMON
 from algorithms.entities import EntityLearnerMixin, entity_sizes
 from algorithms.multiagent import TorchBatch
@@ -40,6 +42,8 @@ from algorithms.networks import (
     soft_update,
 )
 from algorithms.optim import FlatAdam
+from algorithms.updates import actor_due, fit_critic, seed_sum, targets_due, td_target
+from algorithms.validation import check_bool, check_float
 
 
 @dataclass(frozen=True)
@@ -54,8 +58,7 @@ class SACConfig(OffPolicyConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check_float(self, "alpha", 0.0, math.inf, low_open=True)
-        if not isinstance(self.autotune_alpha, bool):
-            raise ValueError(f"autotune_alpha={self.autotune_alpha!r} is invalid; allowed: True or False")
+        check_bool(self, "autotune_alpha")
         check_float(self, "alpha_lr", 0.0, math.inf, low_open=True)
         if self.target_entropy is not None:
             check_float(self, "target_entropy", -math.inf, math.inf, low_open=True, high_open=True)
@@ -125,9 +128,10 @@ class SAC(EntityLearnerMixin, OffPolicyLearner):
         """Current alpha per policy, ``[K, 1]`` (a constant for the losses)."""
         return self.log_alpha.params[0].detach().exp()
 
-    def _gradient_step(self, batch: TorchBatch, update_actor: bool) -> dict[str, torch.Tensor]:
+    def _gradient_step(self, batch: TorchBatch, last_of_round: bool) -> dict[str, torch.Tensor]:
         cfg, layout = self.config, self.layout
         alpha = self.alpha
+        update_actor = actor_due(cfg, self.num_gradient_steps, self.num_rounds)  # actor and alpha (policy_delay)
         if update_actor:
             # one actor pass samples a' at o' (for the target, detached) and a~ at o (for the actor
             # loss); the actor's parameters do not change in between, so this equals two passes
@@ -142,11 +146,11 @@ class SAC(EntityLearnerMixin, OffPolicyLearner):
             next_q = self.critic_target(layout.critic_input(batch.critic_next_obs, next_actions)).amin(0)
             soft_value = torch.addcmul(next_q, alpha, next_log_prob, value=-1.0)  # Q' - alpha log pi'
             target = td_target(batch.rewards, batch.terminated, soft_value, cfg.gamma)
-        losses = {"critic_loss": self._fit_critic(batch, target)}
+        losses = {"critic_loss": fit_critic(self.critic, self.critic_optim, batch.critic_input, target, self.num_seeds)}
 
         if update_actor:
             q_pi = self.critic(layout.actor_critic_input(batch.critic_obs, actions), detach_params=True).amin(0)
-            actor_loss = self._seed_sum((alpha * log_prob - q_pi).mean(-1))
+            actor_loss = seed_sum((alpha * log_prob - q_pi).mean(-1), self.num_seeds)
             self.actor_optim.zero_grad()
             actor_loss.sum().backward()
             self.actor_optim.step()
@@ -156,12 +160,11 @@ class SAC(EntityLearnerMixin, OffPolicyLearner):
                 # gradient -mean(log pi + target_entropy) is written directly (no autograd graph)
                 gap = (log_prob.detach() + self.target_entropy).mean(-1)
                 self.log_alpha.grad.copy_(-gap)
-                losses["alpha_loss"] = -self._seed_sum(self.log_alpha.data * gap)
+                losses["alpha_loss"] = -seed_sum(self.log_alpha.data * gap, self.num_seeds)
                 self.alpha_optim.step()
+        if targets_due(cfg, update_actor, last_of_round):
+            soft_update(self.critic_target, self.critic, cfg.tau)
         return losses
-
-    def _update_targets(self) -> None:
-        soft_update(self.critic_target, self.critic, self.config.tau)
 
     def _policy(self, obs: np.ndarray, mode: str) -> np.ndarray:
         if mode == "deterministic":

@@ -12,7 +12,7 @@ runs the round, and gives them back. What would couple seeds is kept per seed:
   (``multiagent.SeedStackedLayout``);
 - torch-side noise (SAC's action samples, TD3's target smoothing): each seed's slice of the noise
   comes from that member's own generator (``networks.standard_normal``);
-- losses are summed per seed (``base.mse_per_head``, ``OffPolicyLearner._seed_sum``), so a seed's
+- losses are summed per seed (``updates.mse_per_head``, ``updates.seed_sum``), so a seed's
   gradient is its own loss's; SAC's log alpha is one entry per seed;
 - gradient-norm clipping takes each seed's own norm (``FlatAdam.seed_positions``);
 - schedules: the batch size follows each member's own episode count, and so do DDPG's and TD3's

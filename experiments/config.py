@@ -6,7 +6,7 @@ A config has four sections and one top-level key::
 
     [run]    # what `rostrack train` does: name, seed, algorithm, episodes, logging cadence
     [env]    # TrackingConfig fields (plus `preset = "test1" | "test2a" | "test2b"`)
-    [algo]   # learner config fields (validated by the learner, see experiments/training.py),
+    [algo]   # learner config fields (validated by the learner, see experiments/learners.py),
              # or a preset = "ddpg" | "td3" | "sacc" | "saca" (the paper's four; it sets the
              # algorithm, and keys beside it replace its values)
     [eval]   # the evaluation protocol of section V-D (episodes, steps, seed, bootstrap)

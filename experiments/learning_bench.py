@@ -129,7 +129,7 @@ def ours(
 ) -> list[CurvePoint]:
     """Train ``cfg`` (a RunConfig) in chunks, evaluating at every ``eval_every_s`` of training time."""
     from experiments.policies import LearnedPolicy
-    from experiments.training import build_learner
+    from experiments.learners import build_learner
 
     learner = build_learner(cfg)
     chunk = max(cfg.run.num_envs, 16)

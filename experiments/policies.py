@@ -31,6 +31,7 @@ import numpy as np
 
 from experiments.config import BASELINES
 from experiments.errors import UserError
+from experiments.learners import load_learner
 
 SHIPPED_DIR = Path(__file__).resolve().parent / "checkpoints"
 CHECKPOINT_SUFFIXES = (".pt",)
@@ -198,9 +199,7 @@ def resolve_policy(spec: str) -> PolicySpec:
     name = run_dir.name if run_dir.parent == SHIPPED_DIR else run_config.run.name
 
     def make(config: Any, _checkpoint: Path = checkpoint, _run: Any = run_config, _name: str = name) -> LearnedPolicy:
-        from experiments import training
-
-        learner = training.load_learner(_checkpoint, _run)
+        learner = load_learner(_checkpoint, _run)
         policy = LearnedPolicy.of_run(learner, _run, _name)
         if getattr(learner, "entity_layout", None) is not None and config is not None:
             # an entity (DeepSets) policy flies any number of trackers and targets: read this env's

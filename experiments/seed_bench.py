@@ -20,14 +20,14 @@ def run(cfg: RunConfig, num_seeds: int, episodes: int, repeats: int = 2) -> tupl
     other load on the machine)."""
     from algorithms.seeds import SeedEnsemble, retain_freed_memory
 
-    from experiments import training
+    from experiments import learners
 
     for name, value, low in (("num_seeds", num_seeds, 2), ("episodes", episodes, 1), ("repeats", repeats, 1)):
         if value < low:
             raise ValueError(f"{name}={value!r} is invalid; allowed: an integer >= {low}")
 
     def learner(seed: int):
-        return training.build_learner(cfg.replace_sections(run={"seed": seed}))
+        return learners.build_learner(cfg.replace_sections(run={"seed": seed}))
 
     def timed(members: list) -> float:
         start = time.perf_counter()

@@ -1,15 +1,8 @@
-"""The one module that talks to ``algorithms/``: build, train, save and load learners.
-
-Run config -> learner config: the learner's config class (``cls.config_class``, a frozen
-dataclass with ``from_dict``) gets the ``[algo]`` table, the fields that ``[run]`` owns
-(``RUN_OWNED``: seed, parallel envs, device, threads, logging and checkpoint cadence) and the
-whole env: ``env_id="tracking"``, ``env_kwargs`` = every ``[env]`` field plus ``residual_base`` /
-``residual_scale`` for a residual run (``env_kwargs``). The learner builds its env from them
-(``algorithms.envs.make_vector_env``), so every checkpoint records it: ``SAC.load(final.pt)``
-rebuilds that env, and a ``--resume`` whose env differs from the checkpoint's is refused, with or
-without config.toml. The wall-time budget counts the learner's ``elapsed_s`` (kept in every
-checkpoint, so it adds up across resumes) and is checked before every env step. What a run
-guarantees across kills, interrupts and resumes, and which test shows it: docs/guarantees.md.
+"""Training runs: a run folder's lock, logs, checkpoints, provenance and final evaluation around a
+learner's ``learn`` (the learner built or loaded by ``experiments.learners``). The wall-time budget
+counts the learner's ``elapsed_s`` (kept in every checkpoint, so it adds up across resumes) and is
+checked before every env step. What a run guarantees across kills, interrupts and resumes, and
+which test shows it: docs/guarantees.md.
 
 A run folder (``<out_dir>/<name>/``)::
 
@@ -41,126 +34,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from experiments.config import ALGORITHMS, BEGINNING_STEPS, STEADY_STEPS, ConfigError, RunConfig, load_config, train_command
+from experiments.config import BEGINNING_STEPS, STEADY_STEPS, ConfigError, RunConfig, load_config, train_command
 from experiments.errors import UserError
+from experiments.learners import algorithms_package, build_learner
+from experiments.policies import LearnedPolicy, baseline
 
-# learner config field <- [run] field
-RUN_OWNED = {
-    "seed": "seed",
-    "num_envs": "num_envs",
-    "device": "device",
-    "torch_threads": "torch_threads",
-    "log_every_episodes": "log_every",
-    "reward_window": "reward_window",
-    "error_window": "error_window",
-    "checkpoint_every_episodes": "checkpoint_every",
-}
-NOT_IN_ALGO = ("env_id", "env_kwargs")  # the env comes from [env]
 FINAL = "final.pt"
-
-
-# --------------------------------------------------------------------------- the learners
-def _algorithms():
-    try:
-        import algorithms
-    except ImportError as exc:
-        raise UserError(f"the learners (package 'algorithms') cannot be imported: {exc}") from None
-    return algorithms
-
-
-def learner_class(name: str) -> type:
-    """The learner class for ``name`` ("ddpg", "td3", "sac")."""
-    if name not in ALGORITHMS:
-        raise UserError(f"unknown algorithm {name!r}; allowed: {', '.join(ALGORITHMS)}")
-    alg = _algorithms()
-    registry = getattr(alg, "ALGORITHMS", None) or getattr(alg, "LEARNERS", None)
-    if isinstance(registry, dict) and name in registry:
-        return registry[name]
-    for attr in (name.upper(), name.capitalize()):
-        cls = getattr(alg, attr, None)
-        if isinstance(cls, type):
-            return cls
-    raise UserError(f"the learners package has no {name!r} learner (expected algorithms.{name.upper()})")
-
-
-def algo_fields(name: str) -> list[str]:
-    import dataclasses
-
-    return [f.name for f in dataclasses.fields(learner_class(name).config_class)]
-
-
-def learner_config(cfg: RunConfig) -> Any:
-    """The learner's config object for a run config; errors name the file and the [algo] key."""
-    cls = learner_class(cfg.run.algorithm)
-    fields = algo_fields(cfg.run.algorithm)
-    source = cfg.source or "<config>"
-    values: dict[str, Any] = {}
-    for key, value in cfg.algo.items():
-        if key in RUN_OWNED:
-            raise ConfigError(f"{source}: [algo] {key}: set it in [run] as {RUN_OWNED[key]!r}")
-        if key in NOT_IN_ALGO:
-            raise ConfigError(f"{source}: [algo] {key}: the env is configured in [env]")
-        if key not in fields:
-            import difflib
-
-            allowed = [f for f in fields if f not in RUN_OWNED and f not in NOT_IN_ALGO]
-            close = difflib.get_close_matches(key, allowed, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigError(
-                f"{source}: [algo] unknown key {key!r} for {cfg.run.algorithm}{hint}; allowed: {', '.join(allowed)}"
-            )
-        values[key] = tuple(value) if isinstance(value, list) else value
-    for learner_key, run_key in RUN_OWNED.items():
-        if learner_key in fields:
-            value = getattr(cfg.run, run_key)
-            if learner_key == "torch_threads" and value == 0:
-                value = None
-            if learner_key == "checkpoint_every_episodes" and value == 0:
-                value = cfg.run.episodes  # only the final one
-            if learner_key == "device" and value == "auto":
-                import torch
-
-                value = "cuda" if torch.cuda.is_available() else "cpu"
-            values[learner_key] = value
-    values["env_id"], values["env_kwargs"] = "tracking", env_kwargs(cfg)
-    try:
-        return cls.config_class.from_dict(values)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{source}: [algo] {exc}") from None
-
-
-def env_kwargs(cfg: RunConfig) -> dict[str, Any]:
-    """The learner config's ``env_kwargs`` for a run: every ``[env]`` field, plus the residual base
-    and scale of ``[run]`` when it learns residuals."""
-    from algorithms.envs import tracking_env_kwargs
-
-    return tracking_env_kwargs(cfg.env, cfg.run.residual_base, cfg.run.residual_scale)
-
-
-def make_env(cfg: RunConfig, num_envs: int | None = None) -> Any:
-    """The training env, as the learner builds it: the vector env of ``[env]``, wrapped for
-    residual actions if ``[run] residual_base`` names a base path."""
-    from algorithms.envs import make_vector_env
-
-    return make_vector_env("tracking", num_envs or cfg.run.num_envs, **env_kwargs(cfg))
-
-
-def build_learner(cfg: RunConfig) -> Any:
-    """A new learner for a run; it builds its env from its config (``env_kwargs``)."""
-    return learner_class(cfg.run.algorithm)(learner_config(cfg))
-
-
-def load_learner(checkpoint: str | Path, cfg: RunConfig) -> Any:
-    """An inference-ready learner from a checkpoint file of the run ``cfg`` (its config.toml):
-    that config gives the env of a format-1 checkpoint and must match a format-2 one's. A damaged
-    file, another algorithm or another env is a one-line UserError."""
-    checkpoint = Path(checkpoint)
-    if not checkpoint.is_file():
-        raise UserError(f"checkpoint {checkpoint} does not exist")
-    try:
-        return learner_class(cfg.run.algorithm).load(checkpoint, env_kwargs=env_kwargs(cfg))
-    except ValueError as exc:  # CorruptCheckpointError, another algorithm or format, an env unlike config.toml's
-        raise UserError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------- a run
@@ -340,7 +219,7 @@ class _RunSession:
 
     def failure(self, exc: BaseException) -> BaseException:
         """What training stopping with ``exc`` raises: a one-line UserError for non-finite losses, else ``exc``."""
-        non_finite = getattr(_algorithms(), "NonFiniteLossError", None)
+        non_finite = getattr(algorithms_package(), "NonFiniteLossError", None)
         if non_finite is not None and isinstance(exc, non_finite):
             error = UserError(f"training {self.cfg.run.name} stopped: {exc}; try smaller learning rates, then --resume or --overwrite")
             error.exit_code = 1
@@ -433,7 +312,7 @@ def check_finished_run(run_dir: Path) -> dict[str, Any]:
         if provenance[key] != value:
             raise UserError(f"{path} says {key}={provenance[key]!r}, but {config_file} has {value!r}")
     try:
-        state = _algorithms().read_checkpoint(final)
+        state = algorithms_package().read_checkpoint(final)
     except ValueError as exc:  # CorruptCheckpointError, an unknown format
         raise UserError(str(exc)) from None
     if state["algorithm"] != cfg.run.algorithm:
@@ -482,7 +361,6 @@ def final_evaluation(cfg: RunConfig, learner: Any, eval_dir: Path, progress: Cal
     """The protocol on the trained learner and the [eval] baseline; writes eval/."""
     from experiments import reporting
     from experiments.evaluation import evaluate_policy, save_result, summarize
-    from experiments.policies import LearnedPolicy, baseline
 
     ev = cfg.eval
     eval_dir.mkdir(parents=True, exist_ok=True)
@@ -511,7 +389,6 @@ def _periodic_eval(cfg: RunConfig, eval_dir: Path, rollback: int | None, on_mess
 
     from experiments import metrics
     from experiments.evaluation import evaluate_policy
-    from experiments.policies import LearnedPolicy
 
     eval_dir.mkdir(parents=True, exist_ok=True)
     path = eval_dir / "periodic.jsonl"

@@ -14,7 +14,7 @@ import pstats
 import time
 
 from experiments.config import load_config
-from experiments.training import build_learner
+from experiments.learners import build_learner
 
 # (file suffix, function name) of the calls that own each part. Sampling happens inside `train`,
 # so the gradient-update row is `train` minus the sampling row; the other rows do not overlap.

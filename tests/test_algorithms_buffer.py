@@ -1,10 +1,10 @@
-"""Replay buffer, TD target and the terminated/truncated distinction (algorithms.buffer, algorithms.base)."""
+"""Replay buffer, TD target and the terminated/truncated distinction (algorithms.buffer, algorithms.updates)."""
 
 import numpy as np
 import torch
 
 from algorithms import SAC, SACConfig, TargetMatchVectorEnv
-from algorithms.base import td_target
+from algorithms.updates import td_target
 from algorithms.buffer import ReplayBuffer
 
 

@@ -1,4 +1,4 @@
-"""Determinism, save/load, kill-and-resume, NaN handling (algorithms.base, algorithms.checkpoint)."""
+"""Determinism, save/load, kill-and-resume, NaN handling (algorithms.base, algorithms.state, algorithms.checkpoint)."""
 
 import json
 import os

@@ -39,7 +39,7 @@ def test_td3_target_noise_is_clipped():
     with torch.no_grad():
         learner.actor_target.net.layers[-1][0].zero_()
         learner.actor_target.net.layers[-1][1].fill_(10.0)  # mu_target = tanh(10) = 1 in float32
-        actions = learner._target_actions(obs)
+        actions = learner.smoothed_target_actions(obs)
     assert actions.max() == 1.0 and actions.min() == 0.5
 
 

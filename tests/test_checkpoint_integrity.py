@@ -14,8 +14,8 @@ import torch
 import algorithms
 from algorithms import SAC, CorruptCheckpointError, SACConfig, TargetMatchVectorEnv
 from algorithms import checkpoint as ckpt
-from algorithms.base import CHECKPOINT_FORMAT
-from experiments import cli, training
+from algorithms.state import CHECKPOINT_FORMAT
+from experiments import cli, learners, training
 from experiments.config import load_config
 from experiments.errors import UserError
 from experiments.policies import SHIPPED_DIR, LearnedPolicy, resolve_policy
@@ -251,7 +251,7 @@ def test_a_loaded_checkpoint_rebuilds_the_runs_env_and_acts_like_its_policy(resi
     env = learner._require_env()
     assert isinstance(env, ResidualVectorEnv) and env.scale == 0.5
     assert env.config == cfg.env and env.config.depth_m == 200.0 and env.config.max_cycles == 20
-    policy = LearnedPolicy.of_run(training.load_learner(run_dir / "checkpoints" / "final.pt", cfg), cfg)
+    policy = LearnedPolicy.of_run(learners.load_learner(run_dir / "checkpoints" / "final.pt", cfg), cfg)
     assert policy.residual_base is None  # the learner composes; LearnedPolicy must not again
     obs, _ = env.reset(seed=5)
     for _ in range(6):
@@ -332,7 +332,7 @@ def test_a_run_config_that_disagrees_with_its_checkpoint_is_refused_on_load(resi
     cfg, run_dir, _ = residual_run
     other = cfg.replace_sections(env={"depth_m": 15.0})
     with pytest.raises(UserError, match=r"records another env than the one given: it differs in depth_m \(200.0 -> 15.0\)"):
-        training.load_learner(run_dir / "checkpoints" / "final.pt", other)
+        learners.load_learner(run_dir / "checkpoints" / "final.pt", other)
 
 
 def test_evaluate_of_a_damaged_file_is_one_line_with_a_nonzero_exit(tmp_path, residual_run, capsys):
@@ -380,8 +380,8 @@ def test_shipped_format_1_checkpoints_take_their_env_from_config_toml(name):
     final = SHIPPED_DIR / name / "checkpoints" / "final.pt"
     assert not final.read_bytes().startswith(ckpt.MAGIC)  # still the old files
     spec = resolve_policy(name)
-    learner = training.load_learner(final, spec.train_config)
-    assert learner.config.env_kwargs == training.env_kwargs(spec.train_config)
+    learner = learners.load_learner(final, spec.train_config)
+    assert learner.config.env_kwargs == learners.env_kwargs(spec.train_config)
     assert learner._require_env().config == spec.train_config.env
     policy = spec.make(spec.train_config.env)
     obs = np.zeros((2, 1, spec.train_config.env.obs_dim), np.float32)

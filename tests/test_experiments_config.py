@@ -29,9 +29,9 @@ def test_every_paper_experiment_has_a_config():
 def test_shipped_configs_load_and_validate(path):
     cfg = load_config(path)
     assert cfg.run.name
-    from experiments import training
+    from experiments import learners
 
-    lcfg = training.learner_config(cfg)  # the [algo] table is valid for the learner
+    lcfg = learners.learner_config(cfg)  # the [algo] table is valid for the learner
     assert lcfg.seed == cfg.run.seed and lcfg.num_envs == cfg.run.num_envs
     # the resolved config round-trips through TOML
     again = loads_config(cfg.to_toml(), source="resolved.toml")
@@ -150,14 +150,14 @@ def test_typo_in_a_key_is_an_error(tmp_path):
 def test_typo_in_env_and_algo_keys(tmp_path):
     with pytest.raises(ConfigError, match=r"\[env\] unknown key 'dept_m'.*depth_m"):
         load_config(_write(tmp_path, "[env]\ndept_m = 15\n"))
-    from experiments import training
+    from experiments import learners
 
     cfg = load_config(_write(tmp_path, "[algo]\nalfa = 0.1\n"))
     with pytest.raises(ConfigError, match=r"bad.toml: \[algo\] unknown key 'alfa'.*did you mean 'alpha'.*allowed:"):
-        training.learner_config(cfg)
+        learners.learner_config(cfg)
     cfg = load_config(_write(tmp_path, "[algo]\nseed = 3\n"))
     with pytest.raises(ConfigError, match=r"\[algo\] seed: set it in \[run\]"):
-        training.learner_config(cfg)
+        learners.learner_config(cfg)
 
 
 def test_unknown_section(tmp_path):

@@ -29,7 +29,7 @@ def test_shipped_policy_files(name):
     trained = (folder / "TRAINED.md").read_text()
     assert prov["command"] in trained and "wall time" in trained
     if (folder / "checkpoints" / "final.pt").read_bytes().startswith(b"ROSTRACK-CHECKPOINT"):
-        from algorithms.base import read_checkpoint
+        from algorithms.state import read_checkpoint
 
         state = read_checkpoint(folder / "checkpoints" / "final.pt")  # digest verified, weights finite
         assert state["replay_buffer"] is None

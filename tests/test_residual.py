@@ -9,7 +9,7 @@ import experiments.config as cfgmod
 from experiments.config import load_config
 from experiments.errors import ConfigError
 from experiments.policies import LearnedPolicy
-from experiments.training import make_env
+from experiments.learners import make_env
 from rostrack_mpe import residual, tracking_v0
 from rostrack_mpe.policies import PredefinedPath
 

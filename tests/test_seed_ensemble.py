@@ -159,7 +159,7 @@ def test_sweep_runs_are_normal_run_folders(tmp_path):
     """`training.train_seed_ensemble` (what `rostrack sweep` runs per grid point) writes run folders
     that `ship`'s check accepts and whose final.pt loads with its env; a second call with resume
     finds them finished."""
-    from experiments import training
+    from experiments import learners, training
     from experiments.config import load_config
 
     sets = [
@@ -174,7 +174,7 @@ def test_sweep_runs_are_normal_run_folders(tmp_path):
         run_dir = tmp_path / cfg.run.name
         provenance = training.check_finished_run(run_dir)
         assert provenance["seed"] == cfg.run.seed and provenance["episodes"] >= 16
-        learner = training.load_learner(run_dir / "checkpoints" / "final.pt", cfg)
+        learner = learners.load_learner(run_dir / "checkpoints" / "final.pt", cfg)
         assert learner.predict(np.zeros(learner.spec.obs_dim, np.float32)).shape == (1,)
         assert (run_dir / "metrics.jsonl").read_text().count("\n") >= 2
     again = training.train_seed_ensemble(cfgs, resume=True)
