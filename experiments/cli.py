@@ -195,8 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     q = psub.add_parser("training", help="training curves: rolling reward mean/SD and estimate error (Figs. 2, 3)")
     q.add_argument("runs", nargs="+", help="run folders (with metrics.jsonl)")
     q.add_argument("--group", action="append", default=[], metavar="TITLE=RUN1,RUN2", help="one panel column per group (default: all runs in one)")
-    q.add_argument("--reward-window", type=int, default=None, help="label the reward curves with this rolling window (default: each run's [run] reward_window)")
-    q.add_argument("--error-window", type=int, default=None, help="label the error curves with this rolling window (default: each run's [run] error_window)")
+    q.add_argument("--reward-window", type=int, default=None, help="label the reward curves with this rolling window (default: each run's [algo] reward_window)")
+    q.add_argument("--error-window", type=int, default=None, help="label the error curves with this rolling window (default: each run's [algo] error_window)")
     q.add_argument("--out", required=True, help="output stem (writes STEM.png and STEM.svg)")
     q.set_defaults(func=cmd_plot_training)
     q = psub.add_parser("trajectories", help="one episode per policy with the estimates (Fig. 4)")
@@ -543,6 +543,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_plot_training(args: argparse.Namespace) -> int:
     from experiments import plots, training
+    from experiments.learners import learner_config
 
     runs = {}
     windows = {}
@@ -551,7 +552,7 @@ def cmd_plot_training(args: argparse.Namespace) -> int:
         if name in runs:
             raise UserError(f"two run folders are named {name!r}; plot training keys runs by folder name")
         runs[name] = data
-        windows[name] = cfg.run if cfg is not None else None
+        windows[name] = learner_config(cfg) if cfg is not None else None
     groups = None
     if args.group:
         groups = {}

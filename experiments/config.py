@@ -4,9 +4,10 @@ A config has four sections and one top-level key::
 
     env_id = "rostrack/tracking-v0"   # the env version the config was written for (checked)
 
-    [run]    # what `rostrack train` does: name, seed, algorithm, episodes, logging cadence
+    [run]    # what `rostrack train` does: name, algorithm, episodes budget, evaluation cadence, folder
     [env]    # TrackingConfig fields (plus `preset = "test1" | "test2a" | "test2b"`)
-    [algo]   # learner config fields (validated by the learner, see experiments/learners.py),
+    [algo]   # learner config fields, its defaults and its validation (experiments/learners.py):
+             # seed, num_envs, device, torch_threads, logging and checkpoint cadence included;
              # or a preset = "ddpg" | "td3" | "sacc" | "saca" (the paper's four; it sets the
              # algorithm, and keys beside it replace its values)
     [eval]   # the evaluation protocol of section V-D (episodes, steps, seed, bootstrap)
@@ -16,6 +17,9 @@ allowed: an unknown section or key (a typo is an error, never ignored), a wrong 
 of range, an ``env_id`` of another env version. ``--set section.key=value`` overrides parse the
 value with TOML syntax (``--set run.episodes=50``, ``--set env.ls_window=300``,
 ``--set run.name=foo``; a value that is not valid TOML is taken as a string).
+
+Files of earlier versions, with the learner's settings in ``[run]`` (``LEGACY_RUN_KEYS``), still
+load to the same learner config, with a DeprecationWarning.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import difflib
 import math
 import shlex
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -45,7 +50,6 @@ SECTIONS = ("run", "env", "algo", "eval")
 TOP_LEVEL_KEYS = ("env_id",)
 ALGORITHMS = ("ddpg", "td3", "sac")
 BASELINES = ("predefined", "reference-orbit", "reference-orbit-clipped", "straight", "lead", "assignment", "predefined-truth")
-DEVICES = ("cpu", "cuda", "auto")
 RESIDUAL_BASES = ("", "predefined")  # "" + rostrack_mpe.residual.RESIDUAL_BASES; checked in tests
 ENV_PRESETS = ("test1", "test2a", "test2b")
 # [algo] preset: the four learners the paper compares (section V-B), each an algorithm and the
@@ -56,7 +60,27 @@ ALGO_PRESETS: dict[str, tuple[str, dict[str, Any]]] = {
     "sacc": ("sac", {"alpha": 0.005, "autotune_alpha": False}),  # SAC(c): constant alpha
     "saca": ("sac", {"alpha": 0.05, "autotune_alpha": True}),  # SAC(a): tuned from 0.05 (public code)
 }
-NONE_WORDS = ("none", "null", "all")  # how TOML spells None for optional TrackingConfig fields
+NONE_WORDS = ("none", "null", "all")  # how TOML spells None for optional TrackingConfig and learner fields
+# Before issue 12, [run] held eight of the learner's settings under these names: [run] key -> [algo]
+# key. Such files (every older run folder's and shipped policy's config.toml) still load, with a
+# DeprecationWarning and the old meanings of 0: checkpoint_every = 0 was the final checkpoint only
+# (checkpoint_every_episodes = episodes), torch_threads = 0 torch's default (None).
+LEGACY_RUN_KEYS = {
+    "seed": "seed",
+    "num_envs": "num_envs",
+    "device": "device",
+    "torch_threads": "torch_threads",
+    "log_every": "log_every_episodes",
+    "reward_window": "reward_window",
+    "error_window": "error_window",
+    "checkpoint_every": "checkpoint_every_episodes",
+}
+# each spelling of a learner setting -> the other one: a later source (a child config, a --set)
+# that gives either replaces both of an earlier one
+_OTHER_SPELLING = {
+    **{("run", old): ("algo", new) for old, new in LEGACY_RUN_KEYS.items()},
+    **{("algo", new): ("run", old) for old, new in LEGACY_RUN_KEYS.items()},
+}
 
 
 # --------------------------------------------------------------------------- sections
@@ -116,26 +140,19 @@ def _spec(kind: str, default: Any, **kw: Any) -> Any:
 
 @dataclass(frozen=True)
 class RunSection:
-    """[run]: one training run."""
+    """[run]: one training run: its name and folder, algorithm, budget and evaluation cadence (the
+    learner's own settings, seed included, are [algo]'s)."""
 
     name: str = _spec("str", "")  # run folder name under out_dir; defaults to the config file's stem
-    seed: int = _spec("int", 1, low=0, high=2**31 - 1)
     algorithm: str = _spec("choice", "sac", choices=ALGORITHMS)
     episodes: int = _spec("int", 1000, low=1, high=10**9)  # total training episodes (all envs)
     # Wall-time budget: training stops at the first env step past it (the final checkpoint and
     # evaluation follow); it counts the learner's elapsed_s, the seconds spent training in all
     # sessions of the run (kept in every checkpoint, so a resume goes on counting). 0 = none.
     max_minutes: float = _spec("float", 0.0, low=0.0, high=10**7)
-    num_envs: int = _spec("int", 8, low=1, high=65536)  # parallel envs (paper: 8)
-    log_every: int = _spec("int", 100, low=1, high=10**9)  # episodes between metric/TensorBoard rows
-    checkpoint_every: int = _spec("int", 0, low=0, high=10**9)  # episodes; 0 = final checkpoint only
     eval_every: int = _spec("int", 0, low=0, high=10**9)  # episodes between periodic evaluations; 0 = none
     eval_episodes: int = _spec("int", 20, low=1, high=100_000)  # episodes of a periodic evaluation
-    reward_window: int = _spec("int", 1000, low=1, high=10**9)  # rolling window, training curves (paper 100000)
-    error_window: int = _spec("int", 100, low=1, high=10**9)  # rolling window, error curve (paper 10000)
     out_dir: str = _spec("str", "runs")
-    device: str = _spec("choice", "cpu", choices=DEVICES)
-    torch_threads: int = _spec("int", 1, low=0, high=1024)  # 0 = torch's default
     # Residual actions (rostrack_mpe.residual): "" = the learner sets the heading change itself;
     # "predefined" = its action, times residual_scale, is a correction added to the predefined path's.
     residual_base: str = _spec("choice", "", choices=RESIDUAL_BASES)
@@ -170,6 +187,13 @@ class RunConfig:
     source: str = ""
     algo_preset: str = ""  # the [algo] preset it was built from ("" = none); ``algo`` holds its values
 
+    @property
+    def seed(self) -> int:
+        """The run's seed: the learner's ``[algo] seed`` (its default where unset)."""
+        from experiments.learners import learner_config
+
+        return learner_config(self).seed
+
     def to_dict(self) -> dict[str, Any]:
         """Everything resolved, in TOML-able form (None written as "none")."""
         env = {k: ("none" if v is None else v) for k, v in self.env.to_dict().items()}
@@ -201,7 +225,9 @@ class RunConfig:
         ``cfg.replace_sections(run={"episodes": 10}, env={"depth_m": 200.0})``."""
         raw = self.to_dict()
         for section, values in changes.items():
-            raw.setdefault(section, {}).update(values)
+            for key, value in values.items():
+                _drop_other_spelling(raw, section, key)
+                raw.setdefault(section, {})[key] = value
         return from_dict(raw, source=self.source, name_default=self.run.name)
 
 
@@ -280,6 +306,8 @@ def _read_extended(file: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     merged = _read_extended(parent_file, (*chain, file.resolve()))
     merged.get("run", {}).pop("name", None)  # a run is named by its own file, never its parent's
     for key, value in raw.items():
+        for name in value if isinstance(value, dict) else ():
+            _drop_other_spelling(merged, key, name)
         if isinstance(value, dict) and isinstance(merged.get(key), dict):
             merged[key] = {**merged[key], **value}
         else:
@@ -346,7 +374,9 @@ def from_dict(raw: Mapping[str, Any], source: str = "<dict>", name_default: str 
                 f"(a {algorithm} preset); allowed: {algorithm!r}, or no [run] algorithm"
             )
         algo = {**preset_values, **algo}
+    legacy = {old: run_values.pop(old) for old in LEGACY_RUN_KEYS if old in run_values}
     run = _section(RunSection, "run", run_values, source)
+    algo.update(_legacy_learner_settings(legacy, algo, run.episodes, source))
     if not run.name:
         run = dataclasses.replace(run, name=name_default)
     _check_name(run.name, source)
@@ -356,6 +386,33 @@ def from_dict(raw: Mapping[str, Any], source: str = "<dict>", name_default: str 
     env = _env_section(TrackingConfig, dict(raw.get("env", {})), source)
     algo = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in algo.items()}
     return RunConfig(run=run, env=env, algo=algo, eval=evaluation, env_id=env_id, source=source, algo_preset=algo_preset or "")
+
+
+def _legacy_learner_settings(legacy: Mapping[str, Any], algo: Mapping[str, Any], episodes: int, source: str) -> dict[str, Any]:
+    """The ``[algo]`` settings of the old ``[run]`` keys ``legacy`` (``LEGACY_RUN_KEYS``), with one
+    DeprecationWarning naming each key's new spelling; a setting given in both places is an error."""
+    settings, spelled = {}, []
+    for old, value in legacy.items():
+        new = LEGACY_RUN_KEYS[old]
+        if new in algo:
+            raise ConfigError(f"{source}: [run] {old} and [algo] {new} are the same learner setting; keep [algo] {new} only")
+        if old == "checkpoint_every" and value == 0:
+            value = episodes
+        elif old == "torch_threads" and value == 0:
+            value = None
+        settings[new] = value
+        spelled.append(f"[run] {old} is deprecated; write [algo] {new} = " + ('"none"' if value is None else repr(value).replace("'", '"')))
+    if spelled:
+        warnings.warn(f"{source}: {'; '.join(spelled)}", DeprecationWarning, stacklevel=4)
+    return settings
+
+
+def _drop_other_spelling(raw: dict[str, Any], section: str, key: str) -> None:
+    """Before ``raw[section][key]`` is set, drop the learner setting's other spelling (old ``[run]``
+    or new ``[algo]``), which it replaces."""
+    other = _OTHER_SPELLING.get((section, key))
+    if other and isinstance(raw.get(other[0]), dict):
+        raw[other[0]].pop(other[1], None)
 
 
 def _check_name(name: str, source: str) -> None:
@@ -370,9 +427,11 @@ def _section(cls: type, section: str, values: Mapping[str, Any], source: str) ->
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key, value in values.items():
         if key not in fields:
-            raise ConfigError(
-                f"{source}: [{section}] unknown key {key!r}{_suggest(key, fields)}; allowed: {', '.join(fields)}"
-            )
+            hint = _suggest(key, fields)
+            close = difflib.get_close_matches(key, [*fields, *LEGACY_RUN_KEYS], n=1) if section == "run" else []
+            if close and close[0] in LEGACY_RUN_KEYS:  # a learner setting, now in [algo]
+                hint = f" (did you mean [algo] {LEGACY_RUN_KEYS[close[0]]!r}?)"
+            raise ConfigError(f"{source}: [{section}] unknown key {key!r}{hint}; allowed: {', '.join(fields)}")
         spec: Spec = fields[key].metadata["spec"]
         if spec.kind == "float" and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
@@ -449,6 +508,7 @@ def apply_override(raw: dict[str, Any], item: str, source: str = "--set") -> Non
     section = raw.setdefault(parts[0], {})
     if not isinstance(section, dict):
         raise ConfigError(f"{source}: {parts[0]!r} must be a table")
+    _drop_other_spelling(raw, *parts)
     section[parts[1]] = value
 
 

@@ -115,7 +115,7 @@ def find_runs(paths: Sequence[str | Path]) -> list[LearnerRun]:
             raise UserError(str(exc)) from None
         if cfg.algo_preset not in ALGO_PRESETS:
             raise UserError(f"{folder}: config.toml has no [algo] preset; compare-learners groups runs by it (one of {', '.join(ALGO_PRESETS)})")
-        runs.append(LearnerRun(folder.name, folder, cfg.algo_preset, reward_test(cfg.env), cfg.run.seed, cfg))
+        runs.append(LearnerRun(folder.name, folder, cfg.algo_preset, reward_test(cfg.env), cfg.seed, cfg))
     cells: dict[tuple[str, str], list[int]] = {}
     for run in runs:
         cells.setdefault((run.learner, run.test), []).append(run.seed)
@@ -146,22 +146,42 @@ def read_curves(run: LearnerRun) -> None:
     run.scores["negated_training_reward"] = -float(run.curves["reward"][-1])
 
 
-def evaluate_run(run: LearnerRun, episodes: int, seed: int = EVAL_SEED) -> None:
-    """Evaluate the run's final policy on its own env; the four evaluation scores."""
+def evaluation_scores(policy: Any, env: Any, episodes: int, seed: int = EVAL_SEED) -> dict[str, float]:
+    """The four evaluation scores (``EVAL_METRICS``) of a policy on ``episodes`` paired episodes."""
     from experiments.evaluation import evaluate_policy
     from experiments.metrics import iqm, window
-    from experiments.policies import resolve_policy
 
-    spec = resolve_policy(str(run.folder))
-    env = run.config.env
-    result = evaluate_policy(spec.make(env), env, episodes=episodes, steps=env.max_cycles, seed=seed, name=run.name)
+    result = evaluate_policy(policy, env, episodes=episodes, steps=env.max_cycles, seed=seed)
     steps = result.errors.shape[1]  # the paper's 200: steps 1-75 and 126-200; a shorter env cuts them
     beginning = (BEGINNING_STEPS[0], min(BEGINNING_STEPS[1], steps))
     steady = (max(1, steps - (STEADY_STEPS[1] - STEADY_STEPS[0])), steps)
+    scores = {}
     for prefix, (first, last) in (("beginning", beginning), ("steady", steady)):
         errors = window(result.errors, first, last)
-        run.scores[f"{prefix}_pooled_iqm_m"] = float(iqm(errors))
-        run.scores[f"{prefix}_mean_step_iqm_m"] = float(np.mean(iqm(errors, axis=0)))
+        scores[f"{prefix}_pooled_iqm_m"] = float(iqm(errors))
+        scores[f"{prefix}_mean_step_iqm_m"] = float(np.mean(iqm(errors, axis=0)))
+    return scores
+
+
+def evaluate_run(run: LearnerRun, episodes: int, seed: int = EVAL_SEED) -> None:
+    """Evaluate the run's final policy on its own env."""
+    from experiments.policies import resolve_policy
+
+    env = run.config.env
+    run.scores.update(evaluation_scores(resolve_policy(str(run.folder)).make(env), env, episodes, seed))
+
+
+def predefined_scores(runs: Sequence[LearnerRun], episodes: int) -> dict[str, dict[str, float]]:
+    """The predefined path's evaluation scores on each test's env (the same paired episodes as
+    the learners'): the classical yardstick beside them, outside the aggregates and claims."""
+    from experiments.policies import baseline
+
+    out = {}
+    for test in ENV_PRESETS:
+        env = next((r.config.env for r in runs if r.test == test), None)
+        if env is not None:
+            out[test] = evaluation_scores(baseline("predefined", env), env, episodes)
+    return out
 
 
 def score_matrix(runs: Sequence[LearnerRun], learner: str, metric: str, tests: Sequence[str]) -> np.ndarray:
@@ -390,6 +410,9 @@ def render_report(runs: Sequence[LearnerRun], agg: dict[str, Any], meta: dict[st
         lines.append("|---|" + "---:|" * len(cols))
         for learner in learners:
             lines.append(f"| {LEARNER_LABELS[learner]} | " + " | ".join(_ci(agg["iqm"][learner][metric][t]) for t in cols) + " |")
+        if metric in EVAL_METRICS and agg.get("predefined"):
+            cells = [f"{agg['predefined'][t][metric]:.2f}" if t in agg["predefined"] else "-" for t in cols]
+            lines.append("| predefined path (one evaluation; not aggregated) | " + " | ".join(cells) + " |")
         last = cols[-1]
         lines += ["", f"P(row better than column), {TEST_LABELS.get(last, 'over all tests')} [95% CI]:", ""]
         lines.append("| | " + " | ".join(LEARNER_LABELS[l] for l in learners) + " |")
@@ -421,6 +444,7 @@ def compare_learners(
         progress(f"[{i}/{len(runs)}] {run.name}: {LEARNER_LABELS[run.learner]}, {run.test}, seed {run.seed}: "
                  f"steady IQM {run.scores['steady_pooled_iqm_m']:.2f} m ({time.perf_counter() - start:.0f} s)")
     agg = aggregate(runs, reps=reps)
+    agg["predefined"] = predefined_scores(runs, episodes)
     figures = out / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     files = plot_curves(runs, agg, figures, "episode") + plot_curves(runs, agg, figures, "elapsed_s")

@@ -1,8 +1,9 @@
 """Run config -> learner: the module that builds and loads the learners of ``algorithms/``.
 
 The learner's config class (``cls.config_class``, a frozen dataclass with ``from_dict``) gets the
-``[algo]`` table, the fields that ``[run]`` owns (``RUN_OWNED``: seed, parallel envs, device,
-threads, logging and checkpoint cadence) and the whole env: ``env_id="tracking"``, ``env_kwargs`` =
+``[algo]`` table (seed, parallel envs, device, threads, logging and checkpoint cadence included,
+with the learner's defaults; ``device = "auto"`` is resolved here, ``resolved_device``) and the
+whole env: ``env_id="tracking"``, ``env_kwargs`` =
 every ``[env]`` field plus ``residual_base`` / ``residual_scale`` for a residual run
 (``env_kwargs``). The learner builds its env from them (``algorithms.envs.make_vector_env``), so
 every checkpoint records it: ``SAC.load(final.pt)`` rebuilds that env, and a ``--resume`` whose env
@@ -15,20 +16,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from experiments.config import ALGORITHMS, ConfigError, RunConfig
+from experiments.config import ALGORITHMS, NONE_WORDS, ConfigError, RunConfig
 from experiments.errors import UserError
 
-# learner config field <- [run] field
-RUN_OWNED = {
-    "seed": "seed",
-    "num_envs": "num_envs",
-    "device": "device",
-    "torch_threads": "torch_threads",
-    "log_every_episodes": "log_every",
-    "reward_window": "reward_window",
-    "error_window": "error_window",
-    "checkpoint_every_episodes": "checkpoint_every",
-}
 NOT_IN_ALGO = ("env_id", "env_kwargs")  # the env comes from [env]
 
 
@@ -56,50 +46,46 @@ def learner_class(name: str) -> type:
     raise UserError(f"the learners package has no {name!r} learner (expected algorithms.{name.upper()})")
 
 
-def algo_fields(name: str) -> list[str]:
-    import dataclasses
-
-    return [f.name for f in dataclasses.fields(learner_class(name).config_class)]
-
-
 def learner_config(cfg: RunConfig) -> Any:
     """The learner's config object for a run config; errors name the file and the [algo] key."""
+    import dataclasses
+
     cls = learner_class(cfg.run.algorithm)
-    fields = algo_fields(cfg.run.algorithm)
+    fields = {f.name: f for f in dataclasses.fields(cls.config_class)}
     source = cfg.source or "<config>"
     values: dict[str, Any] = {}
     for key, value in cfg.algo.items():
-        if key in RUN_OWNED:
-            raise ConfigError(f"{source}: [algo] {key}: set it in [run] as {RUN_OWNED[key]!r}")
         if key in NOT_IN_ALGO:
             raise ConfigError(f"{source}: [algo] {key}: the env is configured in [env]")
         if key not in fields:
             import difflib
 
-            allowed = [f for f in fields if f not in RUN_OWNED and f not in NOT_IN_ALGO]
+            allowed = [f for f in fields if f not in NOT_IN_ALGO]
             close = difflib.get_close_matches(key, allowed, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ConfigError(
                 f"{source}: [algo] unknown key {key!r} for {cfg.run.algorithm}{hint}; allowed: {', '.join(allowed)}"
             )
+        if isinstance(value, str) and value.lower() in NONE_WORDS and "None" in str(fields[key].type):
+            value = None  # TOML has no None: an optional field's None is written "none"
         values[key] = tuple(value) if isinstance(value, list) else value
-    for learner_key, run_key in RUN_OWNED.items():
-        if learner_key in fields:
-            value = getattr(cfg.run, run_key)
-            if learner_key == "torch_threads" and value == 0:
-                value = None
-            if learner_key == "checkpoint_every_episodes" and value == 0:
-                value = cfg.run.episodes  # only the final one
-            if learner_key == "device" and value == "auto":
-                import torch
-
-                value = "cuda" if torch.cuda.is_available() else "cpu"
-            values[learner_key] = value
+    if "device" in values:
+        values["device"] = resolved_device(values["device"])
     values["env_id"], values["env_kwargs"] = "tracking", env_kwargs(cfg)
     try:
         return cls.config_class.from_dict(values)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{source}: [algo] {exc}") from None
+
+
+def resolved_device(device: Any) -> Any:
+    """``[algo] device = "auto"``: "cuda" where torch sees a GPU, else "cpu" (a convenience of the
+    config file; the learner takes a torch device string). Any other value is the learner's to check."""
+    if device != "auto":
+        return device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def env_kwargs(cfg: RunConfig) -> dict[str, Any]:
@@ -115,7 +101,7 @@ def make_env(cfg: RunConfig, num_envs: int | None = None) -> Any:
     residual actions if ``[run] residual_base`` names a base path."""
     from algorithms.envs import make_vector_env
 
-    return make_vector_env("tracking", num_envs or cfg.run.num_envs, **env_kwargs(cfg))
+    return make_vector_env("tracking", num_envs or learner_config(cfg).num_envs, **env_kwargs(cfg))
 
 
 def build_learner(cfg: RunConfig) -> Any:

@@ -132,7 +132,7 @@ def ours(
     from experiments.learners import build_learner
 
     learner = build_learner(cfg)
-    chunk = max(cfg.run.num_envs, 16)
+    chunk = max(learner.config.num_envs, 16)
     points, trained, next_eval = [], 0.0, eval_every_s
     name = f"{cfg.run.algorithm} ({cfg.run.name})"
     next_line = time.perf_counter() + PROGRESS_EVERY_S
@@ -242,5 +242,5 @@ def run(
     if learners in ("ours", "both"):
         ours(cfg, minutes * 60.0, eval_every_min * 60.0, yardsticks, report, save_dir)
     if learners in ("sb3", "both"):
-        sb3_sac(cfg.env, cfg.run.seed, minutes * 60.0, eval_every_min * 60.0, yardsticks, report, save_dir)
+        sb3_sac(cfg.env, cfg.seed, minutes * 60.0, eval_every_min * 60.0, yardsticks, report, save_dir)
     return "\n".join(lines) + "\n"

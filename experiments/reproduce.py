@@ -196,6 +196,7 @@ def reproduce(
     from experiments import metrics, plots, reporting, studies, training
     from experiments.compare import env_differences, run_protocol
     from experiments.evaluation import orbit_stats, save_result, summarize
+    from experiments.learners import learner_config
     from experiments.paths import prepare_output_dir
     from experiments.policies import resolve_policy
 
@@ -287,7 +288,8 @@ def reproduce(
             continue
         curves[s.name] = data
         if run_cfg is not None:
-            windows = (run_cfg.run.reward_window, run_cfg.run.error_window)
+            learner_cfg = learner_config(run_cfg)
+            windows = (learner_cfg.reward_window, learner_cfg.error_window)
     if curves:
         groups = {"Test 2b, 15 m": [n for n in (SHIPPED[0].name, SHIPPED[1].name, SHIPPED[3].name) if n in curves], "Test 2b, 200 m": [n for n in (SHIPPED[2].name,) if n in curves]}
         groups = {k: v for k, v in groups.items() if v}

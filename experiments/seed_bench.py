@@ -27,7 +27,7 @@ def run(cfg: RunConfig, num_seeds: int, episodes: int, repeats: int = 2) -> tupl
             raise ValueError(f"{name}={value!r} is invalid; allowed: an integer >= {low}")
 
     def learner(seed: int):
-        return learners.build_learner(cfg.replace_sections(run={"seed": seed}))
+        return learners.build_learner(cfg.replace_sections(algo={"seed": seed}))
 
     def timed(members: list) -> float:
         start = time.perf_counter()
@@ -40,7 +40,8 @@ def run(cfg: RunConfig, num_seeds: int, episodes: int, repeats: int = 2) -> tupl
         return time.perf_counter() - start
 
     retain_freed_memory()  # as the ensemble does, so both runs allocate alike
-    learner(0).learn(cfg.run.num_envs)  # compiles the env's kernels, untimed
+    warmup = learner(0)
+    warmup.learn(warmup.config.num_envs)  # compiles the env's kernels, untimed
     one, many = [], []
     for _ in range(repeats):
         alone = [learner(0)]

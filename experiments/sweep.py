@@ -1,6 +1,6 @@
 """``rostrack sweep``: one training run per (seed, grid point), in parallel.
 
-Each run is exactly ``rostrack train CONFIG --set ... --set run.seed=S --set run.name=NAME``; the
+Each run is exactly ``rostrack train CONFIG --set ... --set algo.seed=S --set run.name=NAME``; the
 runs go to ``<out_dir>/<name>-<grid>-s<seed>/`` and the sweep's table to
 ``<out_dir>/<name>-sweep/sweep.md`` (and ``sweep.json``). Every config is validated before anything
 starts. Backends:
@@ -72,7 +72,7 @@ def plan(config: str, seeds: Sequence[int], grid: Sequence[str], overrides: Sequ
         suffix = "-".join(_point_label(k, v) for k, v in point)
         for seed in seeds:
             name = f"{base.run.name}{'-' + suffix if suffix else ''}-s{seed}"
-            sets = list(overrides) + [f"{k}={v}" for k, v in point] + [f"run.seed={seed}", f"run.name={name}"]
+            sets = list(overrides) + [f"{k}={v}" for k, v in point] + [f"algo.seed={seed}", f"run.name={name}"]
             try:
                 load_config(config, sets)
             except ConfigError as exc:

@@ -21,6 +21,7 @@ A run folder (``<out_dir>/<name>/``)::
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -36,7 +37,7 @@ import numpy as np
 
 from experiments.config import BEGINNING_STEPS, STEADY_STEPS, ConfigError, RunConfig, load_config, train_command
 from experiments.errors import UserError
-from experiments.learners import algorithms_package, build_learner
+from experiments.learners import algorithms_package, build_learner, learner_config
 from experiments.policies import LearnedPolicy, baseline
 
 FINAL = "final.pt"
@@ -70,7 +71,7 @@ def train_seed_ensemble(
     cfgs: list[RunConfig], resume: bool = False, overwrite: bool = False, progress: Callable[[str], None] | None = None,
     commands: list[str] | None = None, final_eval: bool = True,
 ) -> list[dict[str, Any]]:  # fmt: skip
-    """Train runs that differ only in ``[run] seed`` and ``name`` in this process as one seed
+    """Train runs that differ only in ``[algo] seed`` and ``[run] name`` in this process as one seed
     ensemble (``algorithms.seeds``: one batched update per round), each into its own run folder as
     ``train_run`` would (lock, config.toml, logs, checkpoints, provenance, final.pt, evaluation;
     each folder also resumes alone with ``rostrack train ... --resume``). Returns per run
@@ -125,8 +126,8 @@ def _opened_run(cfg: RunConfig, resume: bool, overwrite: bool, progress: Callabl
         prepare_run_dir(run_dir, overwrite, resume)
         if resume and (run_dir / "config.toml").is_file():
             saved = load_config(run_dir / "config.toml")
-            if saved.to_dict() != cfg.to_dict():
-                diff = _diff(saved.to_dict(), cfg.to_dict())
+            if _as_learned(saved) != _as_learned(cfg):
+                diff = _diff(_as_learned(saved), _as_learned(cfg))
                 raise UserError(f"{run_dir}: --resume with a different config ({diff}); use the same config and --set values")
         ckpt_dir = run_dir / "checkpoints"
         resume_from = None
@@ -184,7 +185,7 @@ class _RunSession:
         self.ckpt_dir = run_dir / "checkpoints"
         if progress:
             budget = f", at most {cfg.run.max_minutes:g} min" if cfg.run.max_minutes else ""
-            progress(f"training {cfg.run.name}: {cfg.run.algorithm}, {cfg.run.episodes} episodes{budget}, {cfg.run.num_envs} envs, seed {cfg.run.seed} -> {run_dir}")
+            progress(f"training {cfg.run.name}: {cfg.run.algorithm}, {cfg.run.episodes} episodes{budget}, {learner.config.num_envs} envs, seed {learner.config.seed} -> {run_dir}")
         self.session = {
             "command": command,
             "start": time.perf_counter(),
@@ -267,7 +268,7 @@ def _provenance(cfg: RunConfig, learner: Any, session: dict, checkpoint: Path, s
         "config_source": cfg.source,
         "run": cfg.run.name,
         "algorithm": cfg.run.algorithm,
-        "seed": cfg.run.seed,
+        "seed": learner.config.seed,
         "episodes": int(learner.num_episodes),
         "stopped_by": stopped_by,
         "checkpoint": str(checkpoint),
@@ -308,7 +309,7 @@ def check_finished_run(run_dir: Path) -> dict[str, Any]:
     stopped_by = provenance.get("stopped_by", "episodes")  # provenance files from before stopped_by were written only at the end
     if stopped_by not in FINISHED:
         raise UserError(f"{path}: the run has not finished (stopped_by={stopped_by!r}); resume it with `{provenance['command']} --resume`")
-    for key, value in (("run", cfg.run.name), ("algorithm", cfg.run.algorithm), ("seed", cfg.run.seed)):
+    for key, value in (("run", cfg.run.name), ("algorithm", cfg.run.algorithm), ("seed", cfg.seed)):
         if provenance[key] != value:
             raise UserError(f"{path} says {key}={provenance[key]!r}, but {config_file} has {value!r}")
     try:
@@ -464,6 +465,12 @@ def read_metrics(folder: str | Path) -> tuple[str, dict[str, np.ndarray], RunCon
 def _stderr(message: str) -> None:
     """Where a quiet run's notes go (a damaged checkpoint set aside on resume)."""
     print(f"rostrack: {message}", file=sys.stderr)
+
+
+def _as_learned(cfg: RunConfig) -> dict[str, Any]:
+    """``cfg.to_dict()`` with ``[algo]`` as the learner reads it (its defaults filled in), so that a
+    run folder's config.toml of an earlier layout compares equal to the same config written anew."""
+    return {**cfg.to_dict(), "algo": dataclasses.asdict(learner_config(cfg))}
 
 
 def _diff(a: dict, b: dict) -> str:

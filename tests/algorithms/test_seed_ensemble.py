@@ -163,17 +163,17 @@ def test_sweep_runs_are_normal_run_folders(tmp_path):
     from experiments.config import load_config
 
     sets = [
-        "run.episodes=16", "run.log_every=8", "run.checkpoint_every=8", "algo.random_episodes=8",
+        "run.episodes=16", "algo.log_every_episodes=8", "algo.checkpoint_every_episodes=8", "algo.random_episodes=8",
         "algo.buffer_size=5000", "algo.batch_size=32", "algo.updates_per_round=2", "eval.episodes=4",
         "eval.bootstrap_reps=50", "env.max_cycles=40", f"run.out_dir={tmp_path}",
     ]  # fmt: skip
-    cfgs = [load_config("quick", sets + [f"run.seed={s}", f"run.name=quick-s{s}"]) for s in (1, 2)]
+    cfgs = [load_config("quick", sets + [f"algo.seed={s}", f"run.name=quick-s{s}"]) for s in (1, 2)]
     results = training.train_seed_ensemble(cfgs)
     assert [r["ok"] for r in results] == [True, True], results
     for cfg in cfgs:
         run_dir = tmp_path / cfg.run.name
         provenance = training.check_finished_run(run_dir)
-        assert provenance["seed"] == cfg.run.seed and provenance["episodes"] >= 16
+        assert provenance["seed"] == cfg.seed and provenance["episodes"] >= 16
         learner = learners.load_learner(run_dir / "checkpoints" / "final.pt", cfg)
         assert learner.predict(np.zeros(learner.spec.obs_dim, np.float32)).shape == (1,)
         assert (run_dir / "metrics.jsonl").read_text().count("\n") >= 2
@@ -189,7 +189,7 @@ def test_rostrack_sweep_trains_the_seeds_as_one_ensemble_and_resumes(tmp_path):
     import sys
 
     tiny = [
-        "--set", "run.episodes=16", "--set", "run.log_every=8", "--set", "run.checkpoint_every=8",
+        "--set", "run.episodes=16", "--set", "algo.log_every_episodes=8", "--set", "algo.checkpoint_every_episodes=8",
         "--set", "algo.random_episodes=8", "--set", "algo.buffer_size=5000", "--set", "algo.batch_size=32",
         "--set", "algo.updates_per_round=2", "--set", "eval.episodes=4", "--set", "eval.bootstrap_reps=50",
         "--set", "env.max_cycles=40",
@@ -208,7 +208,7 @@ def test_bench_seeds_reports_both_timings():
     from experiments import seed_bench
     from experiments.config import load_config
 
-    cfg = load_config("quick", ["run.num_envs=2", "env.max_cycles=20", "algo.random_episodes=2", "algo.updates_per_round=2", "algo.batch_size=16"])
+    cfg = load_config("quick", ["algo.num_envs=2", "env.max_cycles=20", "algo.random_episodes=2", "algo.updates_per_round=2", "algo.batch_size=16"])
     table, numbers = seed_bench.run(cfg, 2, 4, repeats=1)
     assert "seed 0 alone" in table and "seeds 0-1, one ensemble" in table
     assert numbers["gradient_steps_per_seed"] == [numbers["gradient_steps_one"]] * 2
@@ -229,7 +229,7 @@ def test_sweep_deals_seeds_out_to_the_workers():
 
 
 def test_neighbouring_seeds_play_different_episodes():
-    # The vector env seeds row i with seed + i; the learner must not pass run.seed straight through,
+    # The vector env seeds row i with seed + i; the learner must not pass its seed straight through,
     # or seeds 1 and 2 would share three of their four rows' episodes.
     first, second = make("sac(c)", 1), make("sac(c)", 2)
     first._reset_env()

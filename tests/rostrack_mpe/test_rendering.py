@@ -1,26 +1,20 @@
 """Rendering: PettingZoo's render test, what a frame shows, headlessness, and bad modes."""
 
+import json
 import os
+import subprocess
+import sys
+import textwrap
+import time
 
-# Before pygame is imported anywhere: human mode opens its window on SDL's dummy drivers.
-os.environ["SDL_VIDEODRIVER"] = "dummy"
-os.environ["SDL_AUDIODRIVER"] = "dummy"
-os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+import numpy as np
+import pygame  # on SDL's dummy drivers (tests/conftest.py): human mode opens its window headless
+import pytest
+from pettingzoo.test import render_test
 
-import json  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import textwrap  # noqa: E402
-import time  # noqa: E402
-
-import numpy as np  # noqa: E402
-import pygame  # noqa: E402
-import pytest  # noqa: E402
-from pettingzoo.test import render_test  # noqa: E402
-
-from rostrack_mpe import rendering, tracking_v0  # noqa: E402
-from rostrack_mpe.config import TrackingConfig  # noqa: E402
-from rostrack_mpe.rendering import TrackingRenderer  # noqa: E402
+from rostrack_mpe import rendering, tracking_v0
+from rostrack_mpe.config import TrackingConfig
+from rostrack_mpe.rendering import TrackingRenderer
 
 CONFIGS = {
     "1x1": {},
@@ -168,7 +162,7 @@ def test_rgb_array_is_headless():
         text=True,
         env=environ,
         timeout=60,
-        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+        cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
     )
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout.strip().splitlines()[-1])

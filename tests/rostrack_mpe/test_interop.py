@@ -24,7 +24,7 @@ from rostrack_mpe.env import TrackingAECEnv, TrackingRawAECEnv, check_agent_acti
 from rostrack_mpe.gym_env import TrackingGymEnv
 from rostrack_mpe.rendering import TrackingRenderer
 
-DOC = Path(__file__).resolve().parent.parent / "docs" / "interop.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "interop.md"
 _SNIPPET = re.compile(r"<!-- snippet: (?P<name>[\w-]+); needs: (?P<needs>[\w, ]+) -->\s*```python\n(?P<code>.*?)```", re.S)
 
 

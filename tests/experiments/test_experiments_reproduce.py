@@ -122,7 +122,7 @@ def test_retrain_trains_each_shipped_config_in_the_process_pool(tmp_path, monkey
     """`reproduce --retrain`'s training step (experiments.sweep.run_in_processes), on two tiny configs."""
     from experiments import reproduce
 
-    tiny = {"run.episodes": 20, "run.log_every": 10, "algo.random_episodes": 10, "algo.batch_size": 32, "algo.updates_per_round": 2, "eval.episodes": 2, "eval.bootstrap_reps": 20}
+    tiny = {"run.episodes": 20, "algo.log_every_episodes": 10, "algo.random_episodes": 10, "algo.batch_size": 32, "algo.updates_per_round": 2, "eval.episodes": 2, "eval.bootstrap_reps": 20}
     from experiments.config import CONFIG_DIR, load_config
 
     base = load_config(CONFIG_DIR / "quick.toml", [f"{k}={v}" for k, v in tiny.items()])

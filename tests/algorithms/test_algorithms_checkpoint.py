@@ -17,7 +17,7 @@ import algorithms
 from algorithms import DDPG, SAC, TD3, DDPGConfig, NonFiniteLossError, SACConfig, TargetMatchVectorEnv, TD3Config
 from algorithms import checkpoint as ckpt
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ALGOS = [(DDPG, DDPGConfig), (TD3, TD3Config), (SAC, SACConfig.paper_auto)]
 SMALL = {**TINY_LEARNER, "checkpoint_every_episodes": 80}
 

@@ -12,7 +12,7 @@ import pytest
 
 ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy", "ROSTRACK_DEBUG": ""}
 TINY_TRAIN = [
-    "--set", "run.episodes=40", "--set", "run.log_every=10", "--set", "run.checkpoint_every=20",
+    "--set", "run.episodes=40", "--set", "algo.log_every_episodes=10", "--set", "algo.checkpoint_every_episodes=20",
     "--set", "algo.random_episodes=10", "--set", "algo.buffer_size=5000", "--set", "algo.batch_size=32",
     "--set", "algo.updates_per_round=2", "--set", "eval.episodes=4", "--set", "eval.bootstrap_reps=50",
 ]
@@ -80,7 +80,7 @@ def test_evaluate_out_is_staged_and_a_failure_leaves_nothing(tmp_path):
     so a failed evaluation (a corrupt checkpoint) leaves no folder that blocks the retry."""
     bad = tmp_path / "badrun"
     (bad / "checkpoints").mkdir(parents=True)
-    (bad / "config.toml").write_text((Path(__file__).resolve().parents[1] / "experiments" / "configs" / "quick.toml").read_text())
+    (bad / "config.toml").write_text((Path(__file__).resolve().parents[2] / "experiments" / "configs" / "quick.toml").read_text())
     (bad / "checkpoints" / "final.pt").write_bytes(b"this is not a torch file")
     args = ("--episodes", 2, "--steps", 5, "--bootstrap-reps", 20, "--out", "ev")
     proc = rostrack("evaluate", bad, *args, cwd=tmp_path)
@@ -125,7 +125,7 @@ def test_compare_failure_leaves_nothing_that_blocks_the_retry(tmp_path):
     into the same --out then succeeds without --overwrite, and a failed --overwrite keeps the old report."""
     bad = tmp_path / "badrun"
     (bad / "checkpoints").mkdir(parents=True)
-    (bad / "config.toml").write_text((Path(__file__).resolve().parents[1] / "experiments" / "configs" / "quick.toml").read_text())
+    (bad / "config.toml").write_text((Path(__file__).resolve().parents[2] / "experiments" / "configs" / "quick.toml").read_text())
     (bad / "checkpoints" / "final.pt").write_bytes(b"this is not a torch file")
     args = ("--episodes", 2, "--steps", 5, "--bootstrap-reps", 20, "--out", "cmp")
     def fails(proc):  # progress lines, then the one-line error
@@ -261,7 +261,7 @@ def test_train_resume_of_a_finished_run(trained):
     cwd, run = trained
     proc = rostrack("train", "quick", *TINY_TRAIN, "--quiet", "--resume", cwd=cwd)
     assert_ok(proc)
-    assert_user_error(rostrack("train", "quick", *TINY_TRAIN, "--set", "run.seed=9", "--quiet", "--resume", cwd=cwd), "different config")
+    assert_user_error(rostrack("train", "quick", *TINY_TRAIN, "--set", "algo.seed=9", "--quiet", "--resume", cwd=cwd), "different config")
 
 
 def test_train_stops_at_its_wall_time_budget(tmp_path):
@@ -340,7 +340,7 @@ def test_bench_learn_prints_a_finite_table_and_keeps_each_rows_policy(tmp_path):
     out = tmp_path / "learn.md"
     proc = rostrack(
         "bench", "learn", "--minutes", "0.02", "--eval-every", "0.01", "--episodes", "4", "--out", out,
-        "--save-dir", "policies", "--set", "run.num_envs=4", "--set", "algo.updates_per_round=2", cwd=tmp_path,
+        "--save-dir", "policies", "--set", "algo.num_envs=4", "--set", "algo.updates_per_round=2", cwd=tmp_path,
     )
     assert_ok(proc)
     lines = out.read_text().splitlines()

@@ -24,7 +24,7 @@ from rostrack_mpe.residual import ResidualVectorEnv
 SMALL = {**TINY_LEARNER, "checkpoint_every_episodes": 40, "keep_checkpoints": 2}
 # a run of the tracking env small enough for seconds: depth 200 m, residual actions on the predefined path
 TINY_RUN = [
-    "run.episodes=16", "run.log_every=8", "run.checkpoint_every=8", "run.num_envs=4", "env.max_cycles=20",
+    "run.episodes=16", "algo.log_every_episodes=8", "algo.checkpoint_every_episodes=8", "algo.num_envs=4", "env.max_cycles=20",
     "env.depth_m=200", "run.residual_base=predefined", "run.residual_scale=0.5", "algo.random_episodes=8",
     "algo.buffer_size=2000", "algo.batch_size=32", "algo.updates_per_round=2",
 ]  # fmt: skip

@@ -4,7 +4,7 @@ provenance at every checkpoint, the rollback of both logs, leftover temporary fi
 
 docs/guarantees.md lists what a run guarantees and which test shows it. A bit-flipped newest
 checkpoint (resume falls back to the previous intact one and says so) is tested in
-tests/test_checkpoint_integrity.py (test_resume_falls_back_to_the_previous_checkpoint_and_says_so,
+tests/algorithms/test_checkpoint_integrity.py (test_resume_falls_back_to_the_previous_checkpoint_and_says_so,
 test_rostrack_train_resume_reports_the_fallback_and_ends_where_the_run_did).
 """
 
@@ -28,10 +28,10 @@ from experiments import policies, reproduce, training
 from experiments.config import load_config
 from experiments.errors import UserError
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy", "ROSTRACK_DEBUG": "", "PYTHONPATH": str(REPO)}
 SETS = [
-    "run.episodes=160", "run.log_every=10", "run.checkpoint_every=20", "run.eval_every=40", "run.eval_episodes=1",
+    "run.episodes=160", "algo.log_every_episodes=10", "algo.checkpoint_every_episodes=20", "run.eval_every=40", "run.eval_episodes=1",
     "algo.random_episodes=10", "algo.buffer_size=5000", "algo.batch_size=32", "algo.updates_per_round=2",
     "eval.episodes=2", "eval.steps=80", "eval.bootstrap_reps=10",
 ]  # fmt: skip

@@ -109,7 +109,7 @@ def _fake_run(folder, config_name):
     from pathlib import Path
 
     folder.mkdir()
-    configs = Path(__file__).resolve().parents[1] / "experiments" / "configs"
+    configs = Path(__file__).resolve().parents[2] / "experiments" / "configs"
     (folder / "config.toml").write_text((configs / f"{config_name}.toml").read_text())
     rows = [
         {"episodes": e, "rollout/episode_reward_mean": -e / 100, "rollout/episode_reward_std": 1.0, "rollout/estimate_error_m_mean": 100.0 / e}

@@ -22,7 +22,7 @@ def _cells(line: str) -> list[str]:
 
 @pytest.mark.parametrize("config", ["fast", "fast_residual"])
 def test_rows_match_the_saved_policies(tmp_path, config):
-    cfg = load_config(config, ["run.num_envs=4", "algo.random_episodes=4", "algo.updates_per_round=4", "algo.batch_size=64"])
+    cfg = load_config(config, ["algo.num_envs=4", "algo.random_episodes=4", "algo.updates_per_round=4", "algo.batch_size=64"])
     table = learning_bench.run(cfg, minutes=0.05, eval_every_min=0.05, episodes=EPISODES, seed=SEED, save_dir=tmp_path)
     lines = table.strip().splitlines()
     header, rows = _cells(lines[0]), [_cells(line) for line in lines[2:]]

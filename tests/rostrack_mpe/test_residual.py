@@ -70,7 +70,7 @@ def test_a_residual_changes_the_path_by_itself_added_to_the_base():
 
 def test_learned_policy_composes_like_the_training_env():
     """What a residual run trains on (the wrapper) is what LearnedPolicy evaluates (the plain env)."""
-    cfg = load_config("fast_residual", ["run.num_envs=4", "env.max_cycles=40", "run.residual_scale=0.5"])
+    cfg = load_config("fast_residual", ["algo.num_envs=4", "env.max_cycles=40", "run.residual_scale=0.5"])
     policy = LearnedPolicy.of_run(ConstantLearner(0.4), cfg)
     training_env = make_env(cfg)
     assert isinstance(training_env, residual.ResidualVectorEnv)
@@ -80,7 +80,7 @@ def test_learned_policy_composes_like_the_training_env():
     obs = evaluated[5][0]
     expected = np.clip(PredefinedPath(cfg.env)(obs) + 0.5 * 0.4, -1.0, 1.0)
     np.testing.assert_allclose(policy(obs), expected, atol=1e-6)
-    plain = LearnedPolicy.of_run(ConstantLearner(0.2), load_config("fast", ["run.num_envs=4"]))
+    plain = LearnedPolicy.of_run(ConstantLearner(0.2), load_config("fast", ["algo.num_envs=4"]))
     assert plain.residual_base is None
     np.testing.assert_array_equal(plain(evaluated[0][0]), np.full((4, 1, 1), np.float32(0.2), dtype=np.float64))
 

@@ -32,7 +32,7 @@ def test_shipped_configs_load_and_validate(path):
     from experiments import learners
 
     lcfg = learners.learner_config(cfg)  # the [algo] table is valid for the learner
-    assert lcfg.seed == cfg.run.seed and lcfg.num_envs == cfg.run.num_envs
+    assert lcfg.seed == cfg.seed == cfg.algo["seed"]  # every shipped config names its seed
     # the resolved config round-trips through TOML
     again = loads_config(cfg.to_toml(), source="resolved.toml")
     assert again.to_dict() == cfg.to_dict()
@@ -61,9 +61,9 @@ def test_the_twelve_paper_configs_differ_only_by_test_and_learner(test, learner)
     if learner.startswith("sac"):
         assert (cfg.algo["alpha"], cfg.algo["autotune_alpha"]) == ((0.005, False) if learner == "sacc" else (0.05, True))
     mine = cfg.to_dict()
-    assert mine["eval"] == base["eval"]
-    shared = ("seed", "episodes", "num_envs", "log_every", "checkpoint_every", "reward_window", "error_window")
-    assert {k: mine["run"][k] for k in shared} == {k: base["run"][k] for k in shared}
+    assert mine["eval"] == base["eval"] and mine["run"]["episodes"] == base["run"]["episodes"]
+    shared = ("seed", "num_envs", "log_every_episodes", "checkpoint_every_episodes", "reward_window", "error_window")
+    assert {k: mine["algo"][k] for k in shared} == {k: base["algo"][k] for k in shared}
 
 
 def test_the_twelve_paper_configs_are_the_sweep_grid_of_test2b_ddpg():
@@ -108,13 +108,13 @@ def test_a_resolved_config_refuses_another_preset():
 
 def test_extends_merges_key_by_key_and_names_the_run_after_the_child(tmp_path):
     (tmp_path / "parent.toml").write_text(
-        'env_id = "rostrack/tracking-v0"\n[run]\nname = "parent"\nepisodes = 7\nnum_envs = 2\n[env]\npreset = "test1"\n'
+        'env_id = "rostrack/tracking-v0"\n[run]\nname = "parent"\nepisodes = 7\n[env]\npreset = "test1"\n'
     )
-    (tmp_path / "middle.toml").write_text('extends = "parent"\n[run]\nnum_envs = 3\n')
+    (tmp_path / "middle.toml").write_text('extends = "parent"\n[algo]\nnum_envs = 3\n')
     (tmp_path / "child.toml").write_text('extends = "middle.toml"\n[env]\ndepth_m = 200.0\n')
     cfg = load_config(tmp_path / "child.toml")
     assert cfg.run.name == "child"  # never the parent's name: its run folder would collide
-    assert (cfg.run.episodes, cfg.run.num_envs) == (7, 3)
+    assert (cfg.run.episodes, cfg.algo["num_envs"]) == (7, 3)
     assert (cfg.env.error_threshold_m, cfg.env.depth_m) == (0.0, 200.0)
     assert "extends" not in cfg.to_toml()  # a run's written config is whole
 
@@ -155,9 +155,11 @@ def test_typo_in_env_and_algo_keys(tmp_path):
     cfg = load_config(_write(tmp_path, "[algo]\nalfa = 0.1\n"))
     with pytest.raises(ConfigError, match=r"bad.toml: \[algo\] unknown key 'alfa'.*did you mean 'alpha'.*allowed:"):
         learners.learner_config(cfg)
-    cfg = load_config(_write(tmp_path, "[algo]\nseed = 3\n"))
-    with pytest.raises(ConfigError, match=r"\[algo\] seed: set it in \[run\]"):
+    cfg = load_config(_write(tmp_path, "[algo]\nseeed = 3\n"))
+    with pytest.raises(ConfigError, match=r"\[algo\] unknown key 'seeed'.*did you mean 'seed'"):
         learners.learner_config(cfg)
+    with pytest.raises(ConfigError, match=r"\[run\] unknown key 'seeed' \(did you mean \[algo\] 'seed'\?\)"):
+        load_config(_write(tmp_path, "[run]\nseeed = 3\n"))
 
 
 def test_unknown_section(tmp_path):
@@ -260,3 +262,83 @@ def test_any_string_round_trips_through_the_written_toml(tmp_path, text):
 def test_a_control_character_in_the_run_name_is_refused():
     with pytest.raises(ConfigError, match=r"\[run\] name = 'a\\rb' is invalid"):
         load_config("quick", ['run.name="a\\rb"'])
+
+
+# --------------------------------------------------------------------------- [run] and [algo]
+LEGACY = (
+    'env_id = "rostrack/tracking-v0"\n[run]\nname = "q"\nseed = 1\nepisodes = 400\nnum_envs = 4\nlog_every = 50\n'
+    'checkpoint_every = 0\nreward_window = 200\nerror_window = 100\ndevice = "cpu"\ntorch_threads = 0\n'
+    '[env]\npreset = "test2b"\n[algo]\nalpha = 0.05\n'
+)
+NEW_LAYOUT = (
+    'env_id = "rostrack/tracking-v0"\n[run]\nname = "q"\nepisodes = 400\n[env]\npreset = "test2b"\n[algo]\nalpha = 0.05\n'
+    'seed = 1\nnum_envs = 4\nlog_every_episodes = 50\ncheckpoint_every_episodes = 400\nreward_window = 200\n'
+    'error_window = 100\ndevice = "cpu"\ntorch_threads = "none"\n'
+)
+
+
+def _learner_dict(cfg):
+    import dataclasses
+
+    from experiments.learners import learner_config
+
+    return dataclasses.asdict(learner_config(cfg))
+
+
+def test_the_learner_settings_are_algo_keys_with_the_learners_defaults():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the new layout loads without a deprecation
+        cfg = loads_config(NEW_LAYOUT, source="new.toml")
+        default = loads_config("[run]\nepisodes = 5\n", source="bare.toml")
+    assert not {"seed", "num_envs", "log_every", "checkpoint_every"} & set(cfg.to_dict()["run"])
+    assert (cfg.seed, _learner_dict(cfg)["torch_threads"], _learner_dict(cfg)["checkpoint_every_episodes"]) == (1, None, 400)
+    from algorithms.base import OffPolicyConfig
+
+    learner_default = OffPolicyConfig()
+    assert (default.seed, _learner_dict(default)["log_every_episodes"]) == (learner_default.seed, learner_default.log_every_episodes)
+    again = loads_config(cfg.to_toml(), source="again.toml")
+    assert again.to_dict() == cfg.to_dict() and _learner_dict(again) == _learner_dict(cfg)
+
+
+def test_an_old_layout_loads_to_the_same_learner_config_with_a_deprecation_warning():
+    with pytest.warns(DeprecationWarning, match=r"old\.toml: .*\[run\] checkpoint_every is deprecated; write \[algo\] checkpoint_every_episodes = 400"):
+        old = loads_config(LEGACY, source="old.toml")
+    assert _learner_dict(old) == _learner_dict(loads_config(NEW_LAYOUT, source="new.toml"))
+    assert _learner_dict(loads_config(old.to_toml(), source="again.toml")) == _learner_dict(old)  # written in the new layout
+
+
+@pytest.mark.parametrize("folder", sorted(p.parent for p in Path(cfgmod.CONFIG_DIR.parent, "checkpoints").glob("*/config.toml")), ids=lambda p: p.name)
+def test_shipped_policies_records_load_through_the_legacy_keys(folder):
+    with pytest.warns(DeprecationWarning, match=r"\[run\] seed is deprecated; write \[algo\] seed"):
+        cfg = load_config(folder / "config.toml")
+    assert cfg.seed == json.loads((folder / "provenance.json").read_text())["seed"]
+
+
+def test_a_learner_setting_in_both_places_is_refused():
+    with pytest.raises(ConfigError, match=r"^both\.toml: \[run\] log_every and \[algo\] log_every_episodes are the same learner setting"):
+        loads_config("[run]\nlog_every = 5\n[algo]\nlog_every_episodes = 5\n", source="both.toml")
+
+
+def test_the_later_source_of_a_learner_setting_wins_in_either_spelling(tmp_path):
+    (tmp_path / "new_parent.toml").write_text("[algo]\nseed = 5\n")
+    (tmp_path / "old_child.toml").write_text('extends = "new_parent"\n[run]\nseed = 7\n')
+    (tmp_path / "old_parent.toml").write_text("[run]\nseed = 5\n")
+    (tmp_path / "new_child.toml").write_text('extends = "old_parent"\n[algo]\nseed = 7\n')
+    with pytest.warns(DeprecationWarning, match=r"old_child\.toml: \[run\] seed is deprecated"):
+        assert load_config(tmp_path / "old_child.toml").seed == 7
+    assert load_config(tmp_path / "new_child.toml").seed == 7
+    assert load_config("quick", ["algo.seed=3"]).seed == 3
+    with pytest.warns(DeprecationWarning, match=r"\[run\] seed is deprecated; write \[algo\] seed = 3"):
+        assert load_config("quick", ["run.seed=3"]).seed == 3
+    with pytest.warns(DeprecationWarning):
+        assert load_config("quick").with_overrides(["run.seed=4"]).seed == 4
+
+
+def test_sweep_sets_the_algo_seed():
+    from experiments import sweep
+
+    runs = sweep.plan("quick", [3, 4], [], [])
+    assert [r["sets"][-2:] for r in runs] == [["algo.seed=3", "run.name=quick-s3"], ["algo.seed=4", "run.name=quick-s4"]]
+    assert [load_config("quick", r["sets"]).seed for r in runs] == [3, 4]

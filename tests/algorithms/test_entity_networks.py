@@ -372,7 +372,7 @@ def test_a_trained_team_policy_flies_other_team_sizes_through_the_cli_policy_pat
 
     sets = [
         f"run.out_dir={str(tmp_path)!r}", "run.name='tiny_team'", "run.episodes=24", "run.max_minutes=0",
-        "run.log_every=8", "run.checkpoint_every=0", "env.max_cycles=10", "env.pf_particles=64",
+        "algo.log_every_episodes=8", "algo.checkpoint_every_episodes=24", "env.max_cycles=10", "env.pf_particles=64",
         "algo.random_episodes=8", "algo.batch_size=32", "algo.updates_per_round=2",
     ]
     run_dir = training.train_run(load_config("team3x3", sets), progress=None, final_eval=False)["run_dir"]

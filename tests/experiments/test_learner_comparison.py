@@ -87,7 +87,7 @@ def test_the_comparison_grid_names_runs_by_learner_test_and_seed():
         "algorithm_comparison-ddpg-test1-s1", "algorithm_comparison-ddpg-test1-s2", "algorithm_comparison-ddpg-test2b-s1",
     ]
     cfg = load_config("algorithm_comparison", runs[-1]["sets"])
-    assert (cfg.algo_preset, cfg.run.algorithm, cfg.env.error_threshold_m, cfg.run.seed) == ("saca", "sac", 0.3, 2)
+    assert (cfg.algo_preset, cfg.run.algorithm, cfg.env.error_threshold_m, cfg.seed) == ("saca", "sac", 0.3, 2)
 
 
 def test_folders_without_a_preset_or_unfinished_are_refused(tmp_path):
@@ -108,7 +108,7 @@ def test_folders_without_a_preset_or_unfinished_are_refused(tmp_path):
 def test_sweep_then_compare_learners_end_to_end(tmp_path):
     """Two learners x two tests x two seeds, a few episodes each: the sweep's folders go straight
     into compare-learners, which writes its report, scores and figures."""
-    tiny = ["run.episodes=12", "run.log_every=4", "run.checkpoint_every=0", "algo.random_episodes=4", "env.max_cycles=20", "eval.episodes=4"]
+    tiny = ["run.episodes=12", "algo.log_every_episodes=4", "algo.checkpoint_every_episodes=12", "algo.random_episodes=4", "env.max_cycles=20", "eval.episodes=4"]
     command = [sys.executable, "-m", "experiments.cli"]
     sweep = [*command, "sweep", "algorithm_comparison", "--grid", "algo.preset=ddpg,saca", "--grid", "env.preset=test1,test2b",
              "--seeds", "1..2", "--workers", "1", "--out-dir", str(tmp_path / "runs"), *(w for s in tiny for w in ("--set", s))]
@@ -130,7 +130,7 @@ def test_sweep_then_compare_learners_end_to_end(tmp_path):
 @pytest.mark.slow
 def test_reproduce_adds_the_comparisons_claims(tmp_path):
     """`reproduce --learner-runs` compares a sweep's runs and puts both claims in its table."""
-    tiny = ["run.episodes=8", "run.log_every=4", "algo.random_episodes=4", "env.max_cycles=12", "eval.episodes=2"]
+    tiny = ["run.episodes=8", "algo.log_every_episodes=4", "algo.random_episodes=4", "env.max_cycles=12", "eval.episodes=2"]
     command = [sys.executable, "-m", "experiments.cli"]
     subprocess.run([*command, "sweep", "algorithm_comparison", "--grid", "algo.preset=ddpg,td3,sacc,saca", "--grid", "env.preset=test2b",
                     "--seeds", "1..2", "--workers", "1", "--out-dir", str(tmp_path / "runs"), *(w for s in tiny for w in ("--set", s))],
