@@ -332,10 +332,10 @@ def plot_curves(runs: Sequence[LearnerRun], agg: dict[str, Any], figures: Path, 
     fig, axes = plt.subplots(2, len(tests), figsize=(4.8 * len(tests), 6.4), squeeze=False, sharex="col")
     for c, test in enumerate(tests):
         cell_runs = [r for r in runs if r.test == test]
-        top = max(float(np.nanmax(r.curves[x_key])) for r in cell_runs)
-        grid = np.linspace(0.0, top, 200)
         for i, learner in enumerate(learners):
             mine = [r for r in cell_runs if r.learner == learner]
+            # up to where every seed has a curve: past it the median would be of fewer seeds
+            grid = np.linspace(0.0, min(float(np.nanmax(r.curves[x_key])) for r in mine), 200)
             for row, key in ((0, "reward"), (1, "error_m")):
                 median, low, high = _curve_band(mine, key, x_key, grid)
                 colour = f"C{i}"
