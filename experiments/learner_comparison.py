@@ -31,7 +31,6 @@ episodes and against training wall time, performance profiles).
 from __future__ import annotations
 
 import csv
-import math
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -79,7 +78,7 @@ class LearnerRun:
     test: str  # an ENV_PRESETS key
     seed: int
     config: RunConfig
-    curves: dict[str, np.ndarray] = field(default_factory=dict)  # episode, elapsed_s, reward, error_m
+    curves: dict[str, np.ndarray] = field(default_factory=dict)  # training.read_metrics: episode, elapsed_s, reward_mean, error_m...
     scores: dict[str, float] = field(default_factory=dict)
 
 
@@ -126,24 +125,13 @@ def find_runs(paths: Sequence[str | Path]) -> list[LearnerRun]:
 
 
 def read_curves(run: LearnerRun) -> None:
-    """The run's logged training curves (rolling, as logged) and their last values as scores."""
-    import json
+    """The run's logged training curves (``training.read_metrics``: rolling, as logged) and their
+    last values as scores."""
+    from experiments.training import read_metrics
 
-    rows = [json.loads(line) for line in (run.folder / "metrics.jsonl").read_text(encoding="utf-8").splitlines() if line.strip()]
-    if not rows:
-        raise UserError(f"{run.folder}/metrics.jsonl: no rows")
-
-    def col(key: str) -> np.ndarray:
-        return np.array([r.get(key, math.nan) for r in rows], dtype=np.float64)
-
-    run.curves = {
-        "episode": col("episodes"),
-        "elapsed_s": col("time/elapsed_s"),
-        "reward": col("rollout/episode_reward_mean"),
-        "error_m": col("rollout/estimate_error_m_mean"),
-    }
+    run.curves = read_metrics(run.folder)[1]
     run.scores["training_error_m"] = float(run.curves["error_m"][-1])
-    run.scores["negated_training_reward"] = -float(run.curves["reward"][-1])
+    run.scores["negated_training_reward"] = -float(run.curves["reward_mean"][-1])
 
 
 def evaluation_scores(policy: Any, env: Any, episodes: int, seed: int = EVAL_SEED) -> dict[str, float]:
@@ -311,8 +299,7 @@ def write_scores_csv(runs: Sequence[LearnerRun], path: Path) -> None:
         writer = csv.writer(f)
         writer.writerow(["run", "learner", "test", "seed", *METRICS, "train_wall_s"])
         for r in sorted(runs, key=lambda r: (r.learner, r.test, r.seed)):
-            wall = r.curves["elapsed_s"][-1] if len(r.curves.get("elapsed_s", ())) else math.nan
-            writer.writerow([r.name, r.learner, r.test, r.seed, *(f"{r.scores[m]:.6g}" for m in METRICS), f"{wall:.1f}"])
+            writer.writerow([r.name, r.learner, r.test, r.seed, *(f"{r.scores[m]:.6g}" for m in METRICS), f"{r.curves['elapsed_s'][-1]:.1f}"])
 
 
 def _curve_band(runs: Sequence[LearnerRun], key: str, x_key: str, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -336,7 +323,7 @@ def plot_curves(runs: Sequence[LearnerRun], agg: dict[str, Any], figures: Path, 
             mine = [r for r in cell_runs if r.learner == learner]
             # up to where every seed has a curve: past it the median would be of fewer seeds
             grid = np.linspace(0.0, min(float(np.nanmax(r.curves[x_key])) for r in mine), 200)
-            for row, key in ((0, "reward"), (1, "error_m")):
+            for row, key in ((0, "reward_mean"), (1, "error_m")):
                 median, low, high = _curve_band(mine, key, x_key, grid)
                 colour = f"C{i}"
                 axes[row, c].plot(grid, median, color=colour, lw=1.3, label=f"{LEARNER_LABELS[learner]} ({len(mine)} seeds)")

@@ -452,6 +452,7 @@ def read_metrics(folder: str | Path) -> tuple[str, dict[str, np.ndarray], RunCon
         "reward_std": col("rollout/episode_reward_std"),
         "error_m": col("rollout/estimate_error_m_mean"),
         "error_std_m": col("rollout/estimate_error_m_std"),
+        "elapsed_s": col("time/elapsed_s"),  # NaN in rows logged before it was recorded
     }
     cfg = None
     if (folder / "config.toml").is_file():

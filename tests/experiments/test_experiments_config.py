@@ -167,21 +167,21 @@ def test_unknown_section(tmp_path):
         load_config(_write(tmp_path, "[trainig]\nx = 1\n"))
 
 
-def test_wrong_types_and_ranges(tmp_path):
-    with pytest.raises(ConfigError, match=r"\[run\] episodes = 'ten' is invalid; allowed: an integer in \[1, 1000000000\]"):
-        load_config(_write(tmp_path, '[run]\nepisodes = "ten"\n'))
-    with pytest.raises(ConfigError, match=r"\[run\] algorithm = 'ppo' is invalid; allowed: one of 'ddpg', 'td3', 'sac'"):
-        load_config(_write(tmp_path, '[run]\nalgorithm = "ppo"\n'))
-    with pytest.raises(ConfigError, match=r"\[env\] depth_m=-5.0 is invalid; allowed: a number in"):
-        load_config(_write(tmp_path, "[env]\ndepth_m = -5\n"))
-    with pytest.raises(ConfigError, match=r"\[env\] range_noise='laplace' is invalid"):
-        load_config(_write(tmp_path, '[env]\nrange_noise = "laplace"\n'))
-    with pytest.raises(ConfigError, match=r"\[eval\] confidence = 2.0 is invalid"):
-        load_config(_write(tmp_path, "[eval]\nconfidence = 2.0\n"))
-    with pytest.raises(ConfigError, match=r"\[env\] preset = 'test3' is invalid; allowed: one of 'test1', 'test2a', 'test2b'"):
-        load_config(_write(tmp_path, '[env]\npreset = "test3"\n'))
-    with pytest.raises(ConfigError, match="invalid TOML"):
-        load_config(_write(tmp_path, "[run\nname = 1\n"))
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('[run]\nepisodes = "ten"\n', r"\[run\] episodes = 'ten' is invalid; allowed: an integer in \[1, 1000000000\]"),
+        ('[run]\nalgorithm = "ppo"\n', r"\[run\] algorithm = 'ppo' is invalid; allowed: one of 'ddpg', 'td3', 'sac'"),
+        ("[env]\ndepth_m = -5\n", r"\[env\] depth_m=-5.0 is invalid; allowed: a number in"),
+        ('[env]\nrange_noise = "laplace"\n', r"\[env\] range_noise='laplace' is invalid"),
+        ("[eval]\nconfidence = 2.0\n", r"\[eval\] confidence = 2.0 is invalid"),
+        ('[env]\npreset = "test3"\n', r"\[env\] preset = 'test3' is invalid; allowed: one of 'test1', 'test2a', 'test2b'"),
+        ("[run\nname = 1\n", "invalid TOML"),
+    ],
+)
+def test_wrong_types_and_ranges(tmp_path, text, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(_write(tmp_path, text))
 
 
 def test_other_env_version(tmp_path):
