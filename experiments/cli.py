@@ -159,6 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="bench learn: the run config to train (default fast); bench seeds: the config (default quick)")
     p.add_argument("--num-seeds", type=int, default=8, help="bench seeds: seeds in the ensemble (default 8)")
     p.add_argument("--repeats", type=int, default=2, help="bench seeds: timings of each, in turns; the fastest counts (default 2)")
+    p.add_argument("--workers", type=int, default=None, help="bench seeds: also time the seeds as `rostrack sweep --workers W` trains them, W ensembles in W processes (default: the machine's cores; 1: only the one-process ensemble)")
+    p.add_argument("--process-backend", action="store_true", help="bench seeds: also time the seeds one per process, --workers at a time (`sweep --backend process`, the way before seed ensembles)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="bench learn: override a config value; bench tracking: an env.KEY=VALUE override of every row's env (repeatable)")
     p.add_argument("--minutes", type=float, default=30.0, help="bench learn: training wall-time budget (default 30)")
     p.add_argument("--eval-every", type=float, default=5.0, help="bench learn: minutes of training between evaluations (default 5)")
@@ -478,11 +480,15 @@ def _bench_seeds(args: argparse.Namespace) -> str:
     _positive("--repeats", args.repeats)
     config = args.config or "quick"
     cfg = load_config(config, overrides=args.set)
-    table, numbers = seed_bench.run(cfg, args.num_seeds, episodes, args.repeats)
+    workers = args.workers if args.workers is not None else os.cpu_count() or 1
+    _positive("--workers", workers)
+    if args.process_backend and workers < 2:
+        raise UserError(f"--process-backend needs --workers >= 2; got --workers {workers}")
+    table, numbers = seed_bench.run(cfg, args.num_seeds, episodes, args.repeats, workers, args.process_backend)
     sets = "".join(f" --set {item}" for item in args.set)
     text = (
         f"## Seeds as an ensemble axis\n\nCommand: `rostrack bench seeds --config {config} --num-seeds {args.num_seeds} "
-        f"--episodes {episodes} --repeats {args.repeats}{sets}`.\n\n{table}\n"
+        f"--episodes {episodes} --repeats {args.repeats} --workers {workers}{' --process-backend' if args.process_backend else ''}{sets}`.\n\n{table}\n"
     )
     print(text)
     return text

@@ -1,64 +1,157 @@
-"""``rostrack bench seeds``: the wall time of S seeds trained as one ensemble against one seed alone.
+"""``rostrack bench seeds``: the wall time of S seeds trained as seed ensembles against one seed alone.
 
-Both are timed in this process, in turns, on the same config and the same number of episodes per
-seed (so the same update schedule; the table shows the gradient steps per seed):
-first seed 0 alone (``learner.learn``), then seeds 0..S-1 as an ``algorithms.seeds.SeedEnsemble``.
-No logs or checkpoints are written; the env kernels are compiled before either is timed. The issue's goal: S = 8 in at most 2.5x the one seed's time.
+All are timed on the same config and the same number of episodes per seed (so the same update
+schedule; the table shows the gradient steps per seed), in turns, ``repeats`` times each:
+
+1. seed 0 alone (``learner.learn``), in this process;
+2. seeds 0..S-1 as one ``algorithms.seeds.SeedEnsemble``, in this process;
+3. with ``workers`` W > 1, seeds 0..S-1 as ``rostrack sweep CONFIG --seeds ... --workers W`` trains
+   them: dealt out to W ensembles (``experiments.sweep.ensembles``), each in its own spawned
+   process. Each worker builds its learners and compiles the env's kernels, waits at a barrier,
+   then trains; the row's time is the slowest worker's, from the barrier (process start-up is
+   left out, as the kernels' compilation is for the rows above);
+4. with ``process_backend`` too, the same W processes train their seeds one after another, each
+   alone: ``rostrack sweep --backend process`` (one seed per process, W at a time), the way
+   before seed ensembles.
+
+No logs or checkpoints are written. The issue's goal: S = 8 in at most 2.5x the one seed's time.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import queue
 import time
 from typing import Any
 
 from experiments.config import RunConfig
 
 
-def run(cfg: RunConfig, num_seeds: int, episodes: int, repeats: int = 2) -> tuple[str, dict[str, Any]]:
-    """The markdown table and its numbers for ``num_seeds`` seeds of ``cfg``, ``episodes`` each;
-    the two are timed in turns, ``repeats`` times each, and the fastest of each counts (robust to
-    other load on the machine)."""
-    from algorithms.seeds import SeedEnsemble, retain_freed_memory
-
+def _learner(cfg: RunConfig, seed: int):
     from experiments import learners
 
-    for name, value, low in (("num_seeds", num_seeds, 2), ("episodes", episodes, 1), ("repeats", repeats, 1)):
+    return learners.build_learner(cfg.replace_sections(algo={"seed": seed}))
+
+
+def _compile_kernels(cfg: RunConfig) -> None:
+    warmup = _learner(cfg, 0)
+    warmup.learn(warmup.config.num_envs)
+
+
+def _timed(members: list, episodes: int) -> float:
+    """Train ``members`` (one learner alone, or a seed ensemble) ``episodes`` each; the wall seconds."""
+    from algorithms.seeds import SeedEnsemble
+
+    start = time.perf_counter()
+    if len(members) == 1:
+        members[0].learn(episodes)
+    else:
+        failed = [f"seed {i}: {exc}" for i, exc in enumerate(SeedEnsemble(members).learn(episodes)) if exc is not None]
+        if failed:
+            raise RuntimeError(f"bench seeds: {'; '.join(failed)}")
+    return time.perf_counter() - start
+
+
+def _worker(cfg: RunConfig, seeds: list[int], episodes: int, ensemble: bool, barrier, results) -> None:
+    """One sweep worker: its seeds as one ensemble (else one after another), timed from the
+    barrier; puts (seconds, gradient steps per seed, error)."""
+    from algorithms.seeds import retain_freed_memory
+
+    try:
+        retain_freed_memory()
+        _compile_kernels(cfg)
+        members = [_learner(cfg, seed) for seed in seeds]
+        barrier.wait()
+        seconds = _timed(members, episodes) if ensemble else sum(_timed([member], episodes) for member in members)
+        results.put((seconds, [m.num_gradient_steps for m in members], None))
+    except Exception as exc:
+        barrier.abort()
+        results.put((0.0, [], f"{type(exc).__name__}: {exc}"))
+
+
+def _timed_workers(cfg: RunConfig, num_seeds: int, episodes: int, workers: int, ensemble: bool = True) -> tuple[float, list[int]]:
+    """The seeds dealt out to ``workers`` spawned processes as the sweep deals them, as ensembles
+    (else each seed alone, in turn); the slowest worker's seconds and every seed's gradient steps."""
+    from experiments.sweep import ensembles
+
+    groups = ensembles([{"grid": {}} for _ in range(num_seeds)], workers)
+    ctx = multiprocessing.get_context("spawn")
+    barrier, results = ctx.Barrier(len(groups)), ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(cfg, group, episodes, ensemble, barrier, results)) for group in groups]
+    for proc in procs:
+        proc.start()
+    outcomes = []
+    while len(outcomes) < len(procs):
+        try:
+            outcomes.append(results.get(timeout=1.0))
+        except queue.Empty:
+            dead = [proc.exitcode for proc in procs if proc.exitcode not in (None, 0)]
+            if dead:  # died before it could report (killed, or an error outside the worker's try)
+                for proc in procs:
+                    proc.kill()
+                raise RuntimeError(f"bench seeds: a worker process exited with code {dead[0]}") from None
+    for proc in procs:
+        proc.join()
+    errors = [error for _, _, error in outcomes if error is not None]
+    if errors:
+        raise RuntimeError(f"bench seeds: a worker failed: {errors[0]}")
+    return max(seconds for seconds, _, _ in outcomes), [steps for _, group_steps, _ in outcomes for steps in group_steps]
+
+
+def run(
+    cfg: RunConfig, num_seeds: int, episodes: int, repeats: int = 2, workers: int = 1, process_backend: bool = False,
+) -> tuple[str, dict[str, Any]]:
+    """The markdown table and its numbers for ``num_seeds`` seeds of ``cfg``, ``episodes`` each;
+    the runs are timed in turns, ``repeats`` times each, and the fastest of each counts (robust to
+    other load on the machine). ``workers`` > 1 adds the sweep's way on that many processes, and
+    ``process_backend`` the one-seed-per-process way on as many."""
+    from algorithms.seeds import retain_freed_memory
+
+    for name, value, low in (("num_seeds", num_seeds, 2), ("episodes", episodes, 1), ("repeats", repeats, 1), ("workers", workers, 1)):
         if value < low:
             raise ValueError(f"{name}={value!r} is invalid; allowed: an integer >= {low}")
-
-    def learner(seed: int):
-        return learners.build_learner(cfg.replace_sections(algo={"seed": seed}))
-
-    def timed(members: list) -> float:
-        start = time.perf_counter()
-        if len(members) == 1:
-            members[0].learn(episodes)
-        else:
-            failed = [f"seed {i}: {exc}" for i, exc in enumerate(SeedEnsemble(members).learn(episodes)) if exc is not None]
-            if failed:
-                raise RuntimeError(f"bench seeds: {'; '.join(failed)}")
-        return time.perf_counter() - start
-
-    retain_freed_memory()  # as the ensemble does, so both runs allocate alike
-    warmup = learner(0)
-    warmup.learn(warmup.config.num_envs)  # compiles the env's kernels, untimed
-    one, many = [], []
+    retain_freed_memory()  # as the ensemble does, so all runs allocate alike
+    _compile_kernels(cfg)
+    if process_backend and workers < 2:
+        raise ValueError(f"process_backend=True needs workers >= 2; got workers={workers}")
+    one, many, spread, apart = [], [], [], []
+    spread_steps: list[int] = []
     for _ in range(repeats):
-        alone = [learner(0)]
-        one.append(timed(alone))
-        members = [learner(seed) for seed in range(num_seeds)]
-        many.append(timed(members))
+        alone = [_learner(cfg, 0)]
+        one.append(_timed(alone, episodes))
+        members = [_learner(cfg, seed) for seed in range(num_seeds)]
+        many.append(_timed(members, episodes))
+        if workers > 1:
+            seconds, spread_steps = _timed_workers(cfg, num_seeds, episodes, workers)
+            spread.append(seconds)
+        if process_backend:
+            apart.append(_timed_workers(cfg, num_seeds, episodes, workers, ensemble=False)[0])
     one_s, many_s = min(one), min(many)
     steps = [m.num_gradient_steps for m in members]
     numbers = {
-        "config": cfg.source, "episodes": episodes, "seeds": num_seeds, "one_seed_s": one, "ensemble_s": many,
-        "ratio": many_s / one_s, "gradient_steps_one": alone[0].num_gradient_steps, "gradient_steps_per_seed": steps,
+        "config": cfg.source, "episodes": episodes, "seeds": num_seeds, "workers": workers, "one_seed_s": one,
+        "ensemble_s": many, "ratio": many_s / one_s, "gradient_steps_one": alone[0].num_gradient_steps,
+        "gradient_steps_per_seed": steps,
     }  # fmt: skip
     runs = lambda times: ", ".join(f"{t:.1f}" for t in times)
-    table = "\n".join([
+    rows = [
         "| run | wall time (s), fastest | every run (s) | gradient steps per seed | ratio to one seed |",
         "|---|---:|---|---:|---:|",
         f"| seed 0 alone | {one_s:.1f} | {runs(one)} | {alone[0].num_gradient_steps} | 1.00 |",
         f"| seeds 0-{num_seeds - 1}, one ensemble | {many_s:.1f} | {runs(many)} | {min(steps)}-{max(steps)} | {many_s / one_s:.2f} |",
-    ])  # fmt: skip
-    return table, numbers
+    ]  # fmt: skip
+    if workers > 1:
+        spread_s = min(spread)
+        numbers.update(workers_s=spread, workers_ratio=spread_s / one_s, gradient_steps_workers=sorted(spread_steps))
+        rows.append(
+            f"| seeds 0-{num_seeds - 1}, {min(workers, num_seeds)} ensembles in {min(workers, num_seeds)} processes (the sweep's way) "
+            f"| {spread_s:.1f} | {runs(spread)} | {min(spread_steps)}-{max(spread_steps)} | {spread_s / one_s:.2f} |"
+        )
+    if process_backend:
+        apart_s = min(apart)
+        numbers.update(process_backend_s=apart, process_backend_ratio=apart_s / one_s)
+        rows.append(
+            f"| seeds 0-{num_seeds - 1}, one at a time in {min(workers, num_seeds)} processes (`--backend process`) "
+            f"| {apart_s:.1f} | {runs(apart)} | {min(spread_steps)}-{max(spread_steps)} | {apart_s / one_s:.2f} |"
+        )
+    return "\n".join(rows), numbers

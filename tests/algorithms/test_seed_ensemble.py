@@ -209,12 +209,18 @@ def test_bench_seeds_reports_both_timings():
     from experiments.config import load_config
 
     cfg = load_config("quick", ["algo.num_envs=2", "env.max_cycles=20", "algo.random_episodes=2", "algo.updates_per_round=2", "algo.batch_size=16"])
-    table, numbers = seed_bench.run(cfg, 2, 4, repeats=1)
-    assert "seed 0 alone" in table and "seeds 0-1, one ensemble" in table
-    assert numbers["gradient_steps_per_seed"] == [numbers["gradient_steps_one"]] * 2
-    assert numbers["ratio"] > 0
+    table, numbers = seed_bench.run(cfg, 3, 4, repeats=1, workers=2, process_backend=True)
+    assert "seed 0 alone" in table and "seeds 0-2, one ensemble" in table
+    assert "seeds 0-2, 2 ensembles in 2 processes" in table and "one at a time in 2 processes" in table
+    assert numbers["gradient_steps_per_seed"] == [numbers["gradient_steps_one"]] * 3
+    assert numbers["gradient_steps_workers"] == [numbers["gradient_steps_one"]] * 3
+    assert numbers["ratio"] > 0 and numbers["workers_ratio"] > 0 and numbers["process_backend_ratio"] > 0
     with pytest.raises(ValueError, match="num_seeds=1"):
         seed_bench.run(cfg, 1, 4)
+    with pytest.raises(ValueError, match="workers=0"):
+        seed_bench.run(cfg, 2, 4, workers=0)
+    with pytest.raises(ValueError, match="process_backend"):
+        seed_bench.run(cfg, 2, 4, process_backend=True)
 
 
 def test_sweep_deals_seeds_out_to_the_workers():
