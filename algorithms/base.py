@@ -19,7 +19,9 @@ section 3), with per-env auto-reset instead of the public code's "any env done s
 
 ``learn`` drives ``learning``, a generator that runs steps 1-6 but yields each due update round for
 its caller to train: ``learn`` trains it at once, ``algorithms.seeds.SeedEnsemble`` trains the due
-rounds of several seeds' loops as one batched update. Each algorithm's gradient step (its file)
+rounds of several seeds' loops as one batched update. With ``step_env=False`` it also yields step 2
+(an ``EnvStepRequest`` with the actions) and takes the env's result back, so the ensemble steps
+several seeds' env rows as one batch. Each algorithm's gradient step (its file)
 decides when its actor and targets move (``algorithms.updates.actor_due`` / ``targets_due``);
 saving, loading and resuming are ``algorithms.state``'s.
 
@@ -57,6 +59,14 @@ from algorithms.validation import check_bool, check_choice, check_float, check_i
 DELAY_UNITS = ("gradient_step", "update_round")
 
 Callback = Callable[["OffPolicyLearner", dict], Any]
+
+
+@dataclass(frozen=True)
+class EnvStepRequest:
+    """What ``learning(..., step_env=False)`` yields when its env must step: the actions
+    ``[B, N, act]``; the caller sends back what ``env.step(actions)`` returns."""
+
+    actions: np.ndarray
 
 
 class NonFiniteLossError(RuntimeError):
@@ -405,12 +415,16 @@ class OffPolicyLearner(Checkpointing):
         on_message: Callable[[str], Any] | None = None,
         should_stop: Callable[[OffPolicyLearner], bool] | None = None,
         on_checkpoint: Callable[[OffPolicyLearner, Path], Any] | None = None,
-    ) -> Iterator[tuple[int, int]]:
+        step_env: bool = True,
+    ) -> Iterator[tuple[int, int] | EnvStepRequest]:
         """``learn`` as a generator: it does everything ``learn`` does except the gradient steps, and
         yields ``(gradient_steps, batch_size)`` whenever an update round is due, expecting the caller
         to have trained that round (``train``) when it asks for the next item. ``learn`` trains
         each round itself; ``algorithms.seeds.SeedEnsemble`` drives several learners' loops and
-        trains their rounds together."""
+        trains their rounds together. With ``step_env=False`` the loop does not step its env
+        either: it yields an ``EnvStepRequest`` and expects ``env.step``'s result to be sent back
+        (the env is still its own for resets and checkpoints: the ensemble gives each seed a
+        ``rows`` view of one shared batch)."""
         if not is_int_at_least(total_episodes, 1):
             raise ValueError(f"total_episodes={total_episodes!r} is invalid; allowed: an integer >= 1")
         if resume and checkpoint_dir is None:
@@ -461,7 +475,11 @@ class OffPolicyLearner(Checkpointing):
             while self.num_episodes < total_episodes:
                 if should_stop is not None and should_stop(self):
                     break
-                finished = self._collect_step(env)
+                if step_env:
+                    finished = self._collect_step(env)
+                else:
+                    actions = self._training_actions(self._obs)
+                    finished = self._record_step(actions, (yield EnvStepRequest(actions)))
                 logger.progress(finished, self.num_episodes, self.elapsed_s)
                 if not finished:
                     continue
@@ -485,9 +503,14 @@ class OffPolicyLearner(Checkpointing):
 
     def _collect_step(self, env) -> int:
         """Act, step the env, store the transitions; returns the number of episodes that finished."""
+        actions = self._training_actions(self._obs)
+        return self._record_step(actions, env.step(actions))
+
+    def _record_step(self, actions: np.ndarray, result: tuple) -> int:
+        """Store the transitions of one env step (``result``: what ``env.step(actions)`` returned)
+        and count the episodes that finished."""
         obs = self._obs
-        actions = self._training_actions(obs)
-        next_obs, rewards, terminated, truncated, infos = env.step(actions)
+        next_obs, rewards, terminated, truncated, infos = result
         final_obs = infos.get("final_observation", next_obs)
         self.layout.store(self.replay_buffer, obs, actions, rewards, final_obs, terminated, truncated)
         done = np.logical_or(terminated, truncated).any(axis=1)

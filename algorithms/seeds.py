@@ -32,9 +32,15 @@ matrix-vector product that rounds differently: those members agree with the lone
 1e-7 relative after the tests' 25 gradient steps (tested within 1e-5). No member's numbers depend
 on the others' (tested bit for bit). A round with one member left is that member's own ``train``.
 
-Only the updates are batched: each member still steps its own env and acts on its own, so S seeds
-cost S times one seed's env time plus less than S times its update time (``rostrack bench seeds``,
-``docs/performance.md``).
+The env steps are batched too where the members' envs are tracking vector envs: one env of S x B
+rows, member i's env a view of rows ``[i B, (i + 1) B)`` (``TrackingVectorEnv.rows``) for its
+resets and checkpoints, and each step of the members that are not waiting at a round is one
+``step(actions, rows=...)`` of their rows (``learning(step_env=False)`` hands the actions out and
+takes the result back). A row steps as it would in an env of its own (tested bit for bit), so
+this changes no number; after ``learn`` each member holds a plain env with its rows' state again.
+Other envs (Gymnasium tasks, residual wrappers) step per member. Acting stays per member (its own
+actor, noise and generators). The wall time against one seed: ``rostrack bench seeds``,
+``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -43,9 +49,11 @@ import ctypes
 import ctypes.util
 from collections.abc import Mapping, Sequence
 
+import numpy as np
 import torch
 
-from algorithms.base import OffPolicyLearner
+from algorithms.base import EnvStepRequest, OffPolicyLearner
+from algorithms.envs import make_vector_env
 from algorithms.networks import FlatParameters
 
 
@@ -159,6 +167,7 @@ class SeedEnsemble:
         self.members = members
         self._engines: dict[int, _Engine] = {}
         self._resident: tuple[int, ...] | None = None  # the members whose state the engine holds now
+        self._own_envs: dict[int, object] = {}  # member i's own env while it trains on rows of a shared one
 
     def learn(self, total_episodes: int, runs: Sequence[Mapping] | None = None) -> list[BaseException | None]:
         """Train every member to ``total_episodes`` episodes; ``runs[i]`` are member i's keyword
@@ -168,31 +177,85 @@ class SeedEnsemble:
         runs = [{}] * len(self.members) if runs is None else list(runs)
         if len(runs) != len(self.members):
             raise ValueError(f"runs has {len(runs)} entries; allowed: one per member ({len(self.members)})")
-        loops = [member.learning(total_episodes, **kwargs) for member, kwargs in zip(self.members, runs)]
+        shared = self._share_env()
+        loops = [member.learning(total_episodes, **kwargs, step_env=shared is None) for member, kwargs in zip(self.members, runs)]
         errors: list[BaseException | None] = [None] * len(self.members)
-        due: dict[int, tuple[int, int]] = {}
+        requests: dict[int, tuple[int, int] | EnvStepRequest] = {}
 
-        def advance(i: int, error: BaseException | None = None) -> None:
+        def advance(i: int, value=None, error: BaseException | None = None) -> None:
             try:
-                due[i] = loops[i].throw(error) if error is not None else next(loops[i])
+                requests[i] = loops[i].throw(error) if error is not None else loops[i].send(value)
             except StopIteration:
-                pass
+                self._release_env(i)
             except Exception as exc:
                 errors[i] = exc
+                self._release_env(i)
 
         try:
             for i in range(len(self.members)):
                 advance(i)
-            while due:
-                for group, (gradient_steps, batch_size) in self._groups(due).items():
+            while requests:
+                stepping = {i: request for i, request in requests.items() if isinstance(request, EnvStepRequest)}
+                if stepping:  # the members not waiting at an update round step their rows, as one batch
+                    for i, result in self._step_shared(shared, stepping).items():
+                        del requests[i]
+                        advance(i, result)
+                    continue
+                for group, (gradient_steps, batch_size) in self._groups(requests).items():
                     failures = self._train(group, gradient_steps, batch_size)
                     for i in group:
-                        del due[i]
-                        advance(i, failures.get(i))
+                        del requests[i]
+                        advance(i, error=failures.get(i))
         finally:
             for loop in loops:
                 loop.close()
+            for i in range(len(self.members)):
+                self._release_env(i)
         return errors
+
+    def _share_env(self):
+        """One env batch for all members' rows (member i's are rows ``[i B, (i + 1) B)``, a
+        ``TrackingVectorEnv.rows`` view is its env), where every member's env is a plain tracking
+        vector env (one with ``rows``); a member that has stepped already brings its env's state.
+        None where some member's env cannot share (another env type, a residual wrapper): then each
+        steps its own."""
+        envs = [member._require_env() for member in self.members]
+        if not all(callable(getattr(env, "rows", None)) for env in envs):
+            return None
+        first, rows = self.members[0], envs[0].num_envs
+        shared = make_vector_env(first.config.env_id, rows * len(self.members), **first.config.env_kwargs)
+        for i, (member, env) in enumerate(zip(self.members, envs)):
+            view = shared.rows(i * rows, (i + 1) * rows)
+            if member._obs is not None:
+                view.set_state(env.get_state())
+            self._own_envs[i] = env
+            member.env = view
+        return shared
+
+    def _release_env(self, i: int) -> None:
+        """Give member i back an env of its own holding its rows' state (once its loop has ended)."""
+        own = self._own_envs.pop(i, None)
+        if own is not None:
+            view, member = self.members[i].env, self.members[i]
+            if member._obs is not None:
+                own.set_state(view.get_state())
+            member.env = own
+
+    def _step_shared(self, shared, requests: Mapping[int, EnvStepRequest]) -> dict[int, tuple]:
+        """One ``step`` of the requesting members' rows of the shared batch (the others' rows keep
+        their state: those members wait at an update round or have finished); each requesting
+        member's part of the result, as its own env would have returned it."""
+        rows = self.members[0].config.num_envs
+        actions = np.zeros((shared.num_envs, shared.num_agents, shared.single_action_space.shape[0]), dtype=np.float32)
+        for i, request in requests.items():
+            actions[i * rows : (i + 1) * rows] = request.actions
+        stepped = np.concatenate([np.arange(i * rows, (i + 1) * rows) for i in sorted(requests)])
+        obs, rewards, terminated, truncated, infos = shared.step(actions, rows=stepped)
+        results = {}
+        for i in requests:
+            part = slice(i * rows, (i + 1) * rows)
+            results[i] = (obs[part], rewards[part], terminated[part], truncated[part], {k: v[part] for k, v in infos.items()})
+        return results
 
     def _groups(self, due: Mapping[int, tuple[int, int]]) -> dict[tuple[int, ...], tuple[int, int]]:
         """The due members grouped by what one engine round must share: the round's size and batch

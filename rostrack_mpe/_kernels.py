@@ -26,11 +26,11 @@ MOTION_STATIC, MOTION_CONSTANT_VELOCITY, MOTION_RANDOM_HEADING, MOTION_LEVY, MOT
 # --------------------------------------------------------------------------- kinematics
 @njit(cache=True)
 def advance(
-    actions, slots, heading, tracker_pos, current, max_yaw, clip_actions, yaw_std, yaw_tape, step_len,
+    rows, actions, slots, heading, tracker_pos, current, max_yaw, clip_actions, yaw_std, yaw_tape, step_len,
     motion, target_pos, target_step, target_speed, heading_tape, levy_tape,
     target_heading, turn_rate, turn_left, countdown, interval_tape, interval_first, interval_last, turn_steps,
 ):  # fmt: skip
-    """One step of tracker kinematics (paper eq. 2) and target motion for every env.
+    """One step of tracker kinematics (paper eq. 2) and target motion for the envs in ``rows``.
 
     ``actions`` [B, N] must be finite; they are clipped to [-1, 1] here unless ``clip_actions`` is
     False (``TrackingConfig.clip_actions``: the public env applies any action). A preset's target flies
@@ -38,9 +38,10 @@ def advance(
     and turns onto it at a constant rate over ``turn_steps`` steps, and draws the next countdown
     U{interval_first..interval_last} (``interval_tape``).
     """
-    num_envs, num_trackers = heading.shape
+    num_trackers = heading.shape[1]
     num_targets = target_pos.shape[1]
-    for b in range(num_envs):
+    for i in range(rows.shape[0]):
+        b = rows[i]
         k = slots[b]
         for n in range(num_trackers):
             action = actions[b, n]
@@ -250,7 +251,7 @@ def _terminal_penalty(tracker_pos, estimate, has_estimate, b, max_distance, min_
 
 @njit(cache=True)
 def paper_reward(
-    tracker_pos, estimate, has_estimate, error_km, lam, distance_th, error_th, max_distance, min_distance,
+    rows, tracker_pos, estimate, has_estimate, error_km, lam, distance_th, error_th, max_distance, min_distance,
     collision_km, far_penalty, near_penalty, collision_penalty, reward, terminated,
 ):  # fmt: skip
     """r = r_d + r_e + r_terminal (eqs. 6-8), summed over targets and shared by the trackers.
@@ -259,7 +260,8 @@ def paper_reward(
     first estimate; the terminal tests use each tracker's nearest estimated target.
     """
     num_targets = estimate.shape[1]
-    for b in range(tracker_pos.shape[0]):
+    for i in range(rows.shape[0]):
+        b = rows[i]
         r = 0.0
         for m in range(num_targets):
             e = error_km[b, m]
@@ -277,7 +279,7 @@ def paper_reward(
 
 @njit(cache=True)
 def log_error_reward(
-    tracker_pos, estimate, has_estimate, error_km, floor_km, max_distance, min_distance, collision_km,
+    rows, tracker_pos, estimate, has_estimate, error_km, floor_km, max_distance, min_distance, collision_km,
     far_penalty, near_penalty, collision_penalty, reward, terminated,
 ):  # fmt: skip
     """r = mean_m log(d_max / clip(e_m, floor, d_max)) + r_terminal: pays for the tracking error
@@ -286,7 +288,8 @@ def log_error_reward(
     reward is >= 0, so ending an episode early never pays (with -log e alone, every step costs,
     and a learner found that flying beyond d_max, -100 once, beat tracking to the end)."""
     num_targets = estimate.shape[1]
-    for b in range(tracker_pos.shape[0]):
+    for i in range(rows.shape[0]):
+        b = rows[i]
         r = 0.0
         for m in range(num_targets):
             r += math.log(max_distance / min(max(error_km[b, m], floor_km), max_distance))
@@ -300,7 +303,7 @@ def log_error_reward(
 
 @njit(cache=True)
 def reference_reward(
-    tracker_pos, target_pos, origin, error_km, lam, distance_th, error_th, error_offset, distance_offset,
+    rows, tracker_pos, target_pos, origin, error_km, lam, distance_th, error_th, error_offset, distance_offset,
     max_range, max_distance, min_distance, collision_km, far_penalty, out_of_range_penalty, near_penalty,
     collision_penalty, reward, terminated,
 ):  # fmt: skip
@@ -310,9 +313,10 @@ def reference_reward(
     two-stage rule: -0.1 per step beyond max range, -100 once 2 max ranges from the last in-range
     position (``origin``, updated here).
     """
-    num_envs, num_trackers = tracker_pos.shape[0], tracker_pos.shape[1]
+    num_trackers = tracker_pos.shape[1]
     num_targets = target_pos.shape[1]
-    for b in range(num_envs):
+    for i in range(rows.shape[0]):
+        b = rows[i]
         per_target = 0.0
         for m in range(num_targets):
             e = error_km[b, m]

@@ -226,25 +226,33 @@ class TrackingWorld:
         return np.stack((np.cos(angle), np.sin(angle)), axis=-1) * distance[..., None]
 
     # --- step
-    def step(self, actions: np.ndarray) -> None:
-        """Advance all envs one step; ``actions`` [B, N] finite (clipped to [-1, 1] in the kernel
-        unless ``config.clip_actions`` is False)."""
+    def step(self, actions: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Advance all envs (or the envs in ``rows``, ascending) one step; ``actions`` [B, N] finite
+        (clipped to [-1, 1] in the kernel unless ``config.clip_actions`` is False; the rows not
+        stepped ignore theirs)."""
         cfg, s, tape = self.config, self.state, self.tape
-        s.step_count += 1
-        slots = s.step_count % tape.block
-        refill = np.flatnonzero(slots == 0)
+        if rows is None:
+            rows = self.all_rows
+            s.step_count += 1
+            slots = s.step_count % tape.block
+            refill = np.flatnonzero(slots == 0)
+        else:
+            s.step_count[rows] += 1
+            slots = s.step_count % tape.block  # [B]; the measurement takes those of ``rows``
+            refill = rows[slots[rows] == 0]
         if refill.size:
             tape.fill(refill, self.rngs)
         _kernels.advance(
-            actions, slots, s.heading, s.tracker_pos, s.current, cfg.max_yaw_step_rad, cfg.clip_actions, cfg.yaw_noise_std_rad,
+            rows, actions, slots, s.heading, s.tracker_pos, s.current, cfg.max_yaw_step_rad, cfg.clip_actions, cfg.yaw_noise_std_rad,
             tape.yaw, cfg.step_length_km, self._motion, s.target_pos, s.target_step, s.target_speed,
             tape.target_heading, tape.levy_step, s.target_heading, s.target_turn_rate, s.target_turn_left,
             s.target_countdown, tape.turn_interval, self._turn_interval[0], self._turn_interval[1], TURN_STEPS,
         )  # fmt: skip
-        self._measure(self.all_rows, slots)
+        self._measure(rows, slots if rows is self.all_rows else slots[rows])
 
     def _measure(self, rows: np.ndarray, slots: np.ndarray) -> None:
-        """Ranges from every tracker to every target, then the estimator's update, for ``rows``."""
+        """Ranges from every tracker to every target, then the estimator's update, for ``rows``
+        (``slots[i]``: row ``rows[i]``'s slot in the noise tape)."""
         cfg, s, tape = self.config, self.state, self.tape
         _kernels.measure(
             rows, slots, s.tracker_pos, s.target_pos, self._depth_km_sq, cfg.range_bias,

@@ -66,31 +66,37 @@ class TrackingScenario:
         floor = self.config.shaping_error_floor_m / 1000.0
         return -self.config.error_shaping * np.log(np.maximum(error_km, floor) / floor).sum(axis=-1)
 
-    def reward(self, world: TrackingWorld, error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def reward(self, world: TrackingWorld, error: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Shared reward [B] and termination flags [B] of the step just taken: the paper's (eqs. 6-8),
         the public code's, or ``log_error`` (the log of d_max over the tracking error, with eq. 8's terminal tests).
 
-        ``error`` is ``estimate_error_km(world)`` of this step.
+        ``error`` is ``estimate_error_km(world)`` of this step. With ``rows``, only those envs
+        stepped: the others get reward 0 and no termination, and keep their shaping potential.
         """
         cfg, s, est = self.config, world.state, world.estimator
-        reward = np.empty(world.num_envs)
-        terminated = np.empty(world.num_envs, dtype=bool)
+        if rows is None:
+            reward = np.empty(world.num_envs)
+            terminated = np.empty(world.num_envs, dtype=bool)
+        else:
+            reward = np.zeros(world.num_envs)
+            terminated = np.zeros(world.num_envs, dtype=bool)
+        stepped = world.all_rows if rows is None else rows
         if cfg.reward_form == "paper":
             _kernels.paper_reward(
-                s.tracker_pos, est.position, est.has_estimate, error, cfg.reward_lambda,
+                stepped, s.tracker_pos, est.position, est.has_estimate, error, cfg.reward_lambda,
                 cfg.distance_threshold_km, cfg.error_threshold_m / 1000.0, cfg.max_distance_km,
                 cfg.min_distance_km, cfg.tracker_collision_km, FAR_PENALTY, NEAR_PENALTY,
                 TRACKER_COLLISION_PENALTY, reward, terminated,
             )  # fmt: skip
         elif cfg.reward_form == "log_error":
             _kernels.log_error_reward(
-                s.tracker_pos, est.position, est.has_estimate, error, cfg.reward_error_floor_m / 1000.0,
+                stepped, s.tracker_pos, est.position, est.has_estimate, error, cfg.reward_error_floor_m / 1000.0,
                 cfg.max_distance_km, cfg.min_distance_km, cfg.tracker_collision_km, FAR_PENALTY,
                 NEAR_PENALTY, TRACKER_COLLISION_PENALTY, reward, terminated,
             )  # fmt: skip
         else:
             _kernels.reference_reward(
-                s.tracker_pos, s.target_pos, s.in_range_origin, error, cfg.reward_lambda,
+                stepped, s.tracker_pos, s.target_pos, s.in_range_origin, error, cfg.reward_lambda,
                 cfg.distance_threshold_km, cfg.error_threshold_m / 1000.0, REFERENCE_ERROR_OFFSET_KM,
                 REFERENCE_DISTANCE_OFFSET_KM, cfg.max_range_km or 0.0, cfg.max_distance_km,
                 cfg.min_distance_km, cfg.tracker_collision_km, FAR_PENALTY, REFERENCE_OUT_OF_RANGE_PENALTY,
@@ -98,9 +104,10 @@ class TrackingScenario:
             )  # fmt: skip
         if cfg.error_shaping > 0.0:
             # F = gamma * Phi(s') - Phi(s), with Phi = 0 at a terminal state.
-            potential = np.where(terminated, 0.0, self._potential(error))
-            reward += cfg.shaping_gamma * potential - s.shaping_potential
-            s.shaping_potential[:] = potential
+            sel = slice(None) if rows is None else rows
+            potential = np.where(terminated[sel], 0.0, self._potential(error[sel]))
+            reward[sel] += cfg.shaping_gamma * potential - s.shaping_potential[sel]
+            s.shaping_potential[sel] = potential
         return reward, terminated
 
     def info(self, world: TrackingWorld, error: np.ndarray) -> dict[str, np.ndarray]:

@@ -250,29 +250,52 @@ class TrackingVectorEnv:
         self._chosen = list(chosen)
         self._seeded = True
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+    def step(self, actions: np.ndarray, rows: Sequence[int] | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Step all B envs with ``actions`` [B, N, 1] (or [B, N]) in [-1, 1].
 
         Returns obs [B, N, obs_dim], rewards [B, N] float32, terminated and truncated [B, N], infos.
+        With ``rows`` (distinct env indices), only those envs step: the others keep their state
+        and observation (their actions are ignored, their rewards are 0 and flags False), so
+        several learners' envs can share one batch and step when each is ready (``rows``).
         """
-        obs, reward, terminated, truncated, infos = self.step_envs(self.validate_actions(actions))
+        obs, reward, terminated, truncated, infos = self.step_envs(self.validate_actions(actions), self._check_rows(rows))
         n = self.num_agents
         rewards = np.repeat(reward[:, None], n, axis=1)
         return obs, rewards, np.repeat(terminated[:, None], n, axis=1), np.repeat(truncated[:, None], n, axis=1), infos
 
-    def step_envs(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+    def _check_rows(self, rows: Sequence[int] | np.ndarray | None) -> np.ndarray | None:
+        """``rows`` as ascending distinct int64 indices, or None (all rows)."""
+        if rows is None:
+            return None
+        array = np.asarray(rows)
+        if (
+            array.ndim != 1 or array.size == 0 or not np.issubdtype(array.dtype, np.integer)
+            or array.min() < 0 or array.max() >= self.num_envs or np.unique(array).size != array.size
+        ):  # fmt: skip
+            raise ValueError(f"rows={rows!r} is invalid; allowed: None or distinct env indices in [0, {self.num_envs - 1}]")
+        return np.sort(array).astype(np.int64)
+
+    def step_envs(self, actions: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """``step`` with per-env (not per-tracker) reward [B] float32, terminated [B] and truncated [B].
 
-        ``actions`` are validated [B, N] (see ``validate_actions``); the faces call this.
+        ``actions`` are validated [B, N] (see ``validate_actions``), ``rows`` None or ascending
+        distinct indices; the faces call this.
         """
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
         world = self.world
-        world.step(actions)
-        obs = self.scenario.observe(world)
+        world.step(actions, rows)
+        if rows is None:
+            obs = self.scenario.observe(world)
+        else:
+            obs = self.scenario.observe(world, rows, self._obs.copy())
         error = self.scenario.estimate_error_km(world)
-        reward, terminated = self.scenario.reward(world, error)
+        reward, terminated = self.scenario.reward(world, error, rows)
         truncated = (world.state.step_count >= self.config.max_cycles) & ~terminated
+        if rows is not None:
+            stepped = np.zeros(self.num_envs, dtype=bool)
+            stepped[rows] = True
+            truncated &= stepped
         infos = self.scenario.info(world, error)
         infos["final_observation"] = obs
         done = terminated | truncated
@@ -324,24 +347,32 @@ class TrackingVectorEnv:
         }
 
     def get_state(self) -> dict[str, Any]:
-        world = self.world
-        return {
-            **{group: {k: v.copy() for k, v in arrays.items()} for group, arrays in self._state_arrays().items()},
-            "depth_km_sq": world._depth_km_sq.copy(),
-            "rngs": [rng.bit_generator.state for rng in world.rngs],
-            "obs": None if self._obs is None else self._obs.copy(),
-            "seeded": self._seeded,
-        }
+        return self._rows_state(slice(None))
 
     def set_state(self, state: dict[str, Any]) -> None:
         """Restore a ``get_state()`` of an env with the same config and ``num_envs`` (shapes checked first)."""
+        self._set_rows_state(slice(None), self.num_envs, state)
+
+    def _rows_state(self, rows: slice) -> dict[str, Any]:
+        """``get_state`` of the rows ``rows`` alone: what an env of those rows would return."""
+        world = self.world
+        return {
+            **{group: {k: v[rows].copy() for k, v in arrays.items()} for group, arrays in self._state_arrays().items()},
+            "depth_km_sq": world._depth_km_sq[rows].copy(),
+            "rngs": [rng.bit_generator.state for rng in world.rngs[rows]],
+            "obs": None if self._obs is None else self._obs[rows].copy(),
+            "seeded": self._seeded,
+        }
+
+    def _set_rows_state(self, rows: slice, count: int, state: dict[str, Any]) -> None:
+        """``set_state`` of the ``count`` rows ``rows`` from a ``get_state()`` of an env of that many rows."""
         world = self.world
         groups = self._state_arrays()
-        sizes = f"(num_envs={self.num_envs}, N={self.num_agents}, M={self.config.num_targets})"
-        checks = [(f"state[{g!r}][{k!r}]", state[g].get(k), v.shape) for g, arrays in groups.items() for k, v in arrays.items()]
-        checks.append(("state['depth_km_sq']", state["depth_km_sq"], world._depth_km_sq.shape))
+        sizes = f"(num_envs={count}, N={self.num_agents}, M={self.config.num_targets})"
+        checks = [(f"state[{g!r}][{k!r}]", state[g].get(k), (count, *v.shape[1:])) for g, arrays in groups.items() for k, v in arrays.items()]
+        checks.append(("state['depth_km_sq']", state["depth_km_sq"], (count, *world._depth_km_sq.shape[1:])))
         if state["obs"] is not None:
-            checks.append(("state['obs']", state["obs"], (self.num_envs, self.num_agents, self.config.obs_dim)))
+            checks.append(("state['obs']", state["obs"], (count, self.num_agents, self.config.obs_dim)))
         for name, value, shape in checks:
             if value is None or np.shape(value) != shape:
                 got = "is missing" if value is None else f"has shape {np.shape(value)}"
@@ -350,21 +381,92 @@ class TrackingVectorEnv:
             unknown = sorted(set(state[group]) - set(arrays))
             if unknown:
                 raise ValueError(f"state[{group!r}] has unknown key(s) {unknown}; allowed: {sorted(arrays)}")
-        if len(state["rngs"]) != self.num_envs:
+        if len(state["rngs"]) != count:
             raise ValueError(f"state['rngs'] has {len(state['rngs'])} generators; expected one per env {sizes}")
         for group, arrays in groups.items():
             for key, live in arrays.items():
-                live[...] = state[group][key]
-        world._depth_km_sq[...] = state["depth_km_sq"]
+                live[rows] = state[group][key]
+        world._depth_km_sq[rows] = state["depth_km_sq"]
         rngs = []
         for saved in state["rngs"]:
             rng = np.random.Generator(getattr(np.random, saved["bit_generator"])())
             rng.bit_generator.state = saved
             rngs.append(rng)
-        world.rngs = rngs
-        self._chosen = [True] * self.num_envs  # restored generators are the caller's: a pickle keeps them
-        self._obs = None if state["obs"] is None else state["obs"].copy()
+        world.rngs[rows] = rngs
+        self._chosen[rows] = [True] * count  # restored generators are the caller's: a pickle keeps them
+        if state["obs"] is not None:
+            obs = self._whole_obs().copy()  # a new array: learners may hold the old one
+            obs[rows] = state["obs"]
+            self._obs = obs
+        elif count == self.num_envs:
+            self._obs = None
         self._seeded = state["seeded"]
+
+    def _whole_obs(self) -> np.ndarray:
+        """The observation array of all rows, made (zeros) if there is none yet."""
+        if self._obs is None:
+            self._obs = np.zeros((self.num_envs, self.num_agents, self.config.obs_dim), dtype=np.float32)
+        return self._obs
+
+    # --- row ranges: several learners' envs in one batch (algorithms.seeds)
+    def rows(self, start: int, stop: int) -> TrackingVectorEnvRows:
+        """Rows ``[start, stop)`` as an env of their own for everything but stepping; see
+        ``TrackingVectorEnvRows``."""
+        if not (isinstance(start, int) and isinstance(stop, int) and 0 <= start < stop <= self.num_envs):
+            raise ValueError(f"rows({start!r}, {stop!r}) is invalid; allowed: integers 0 <= start < stop <= num_envs ({self.num_envs})")
+        return TrackingVectorEnvRows(self, start, stop)
+
+    def reset_rows(self, rows: slice, seed: int | None) -> np.ndarray:
+        """Reset the rows ``rows`` alone (row ``start + i`` seeded ``seed + i`` when ``seed`` is given);
+        returns the observation of all rows, whose other rows are untouched."""
+        indices = self.world.all_rows[rows]
+        if seed is not None:
+            for i, row in enumerate(indices):
+                self.world.rngs[row] = seeding.np_random(int(seed) + i)[0]
+                self._chosen[row] = True
+            self._seeded = True
+        self.world.reset_rows(indices)
+        self.scenario.reset_rows(self.world, indices)
+        self._obs = self.scenario.observe(self.world, indices, self._whole_obs().copy())
+        return self._obs
 
     def close(self) -> None:
         """Nothing to release; present for the Gymnasium/SB3 vector-env contract."""
+
+
+class TrackingVectorEnvRows:
+    """Rows ``[start, stop)`` of a ``TrackingVectorEnv``, seen as an env of ``stop - start`` rows:
+    the sizes and spaces, ``reset`` (row i seeded ``seed + i``, the others untouched), and
+    ``get_state``/``set_state`` in the format of an env of that many rows, so a checkpoint taken
+    through it restores into a plain env and back. It does not step: the owner steps all its rows
+    at once (``algorithms.seeds.SeedEnsemble`` trains several seeds on one env batch this way).
+    A row evolves the same whatever rows are beside it, so a learner's numbers through it are
+    those of the plain env."""
+
+    def __init__(self, owner: TrackingVectorEnv, start: int, stop: int):
+        self.owner = owner
+        self.slice = slice(start, stop)
+        self.num_envs = stop - start
+        self.num_agents = owner.num_agents
+        self.config = owner.config
+        self.single_observation_space = owner.single_observation_space
+        self.single_action_space = owner.single_action_space
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        seed = check_seed(seed)
+        obs = self.owner.reset_rows(self.slice, seed)
+        world = self.owner.world
+        infos = self.owner.scenario.info(world, self.owner.scenario.estimate_error_km(world))
+        return obs[self.slice], {key: value[self.slice] for key, value in infos.items()}
+
+    def step(self, actions: np.ndarray):
+        raise RuntimeError("rows of a TrackingVectorEnv do not step alone; step the owner (TrackingVectorEnv.step) with every row's actions")
+
+    def get_state(self) -> dict[str, Any]:
+        return self.owner._rows_state(self.slice)
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.owner._set_rows_state(self.slice, self.num_envs, state)
+
+    def close(self) -> None:
+        """Nothing to release (the owner holds the arrays)."""

@@ -89,6 +89,29 @@ def test_members_are_independent(name):
     assert not torch.equal(with_2[1].actor.flat.data, with_7[1].actor.flat.data)
 
 
+def test_members_step_one_env_batch_and_get_their_own_env_back():
+    """The members' tracking envs are row ranges of one batch while they train, and plain envs
+    holding their rows' state afterwards: a member then goes on as the lone learner does."""
+    members = [make("sac(c)", seed) for seed in (3, 5)]
+    kinds = set()
+    SeedEnsemble(members).learn(EPISODES, [{"callback": lambda learner, row: kinds.add(type(learner.env).__name__)}] * 2)
+    assert kinds == {"TrackingVectorEnvRows"}
+    alone = make("sac(c)", 5).learn(EPISODES)
+    member = members[1]
+    assert type(member.env) is type(alone.env)
+    assert_tree_equal(member.env.get_state(), alone.env.get_state())
+    member.learn(EPISODES + 8)
+    alone.learn(EPISODES + 8)
+    assert_tree_equal(parameters(member), parameters(alone))
+
+
+def test_envs_that_cannot_share_a_batch_step_on_their_own():
+    members = [make("sac(c)", seed, env_id="target-match", env_kwargs={"episode_length": 40}) for seed in (3, 5)]
+    assert SeedEnsemble(members).learn(EPISODES) == [None, None]
+    alone = make("sac(c)", 5, env_id="target-match", env_kwargs={"episode_length": 40}).learn(EPISODES)
+    assert_tree_equal(parameters(members[1]), parameters(alone))
+
+
 def test_a_member_that_turns_non_finite_stops_alone():
     members = [make("sac(c)", seed) for seed in (1, 2, 3)]
     alone = make("sac(c)", 3).learn(EPISODES)

@@ -13,6 +13,9 @@ from rostrack_mpe.scenario import FAR_PENALTY, NEAR_PENALTY, TRACKER_COLLISION_P
 LAM, D_TH, E_TH, D_MAX, D_MIN, COLLISION = 0.01, 0.3, 0.0003, 1.5, 0.02, 0.08
 
 
+ONE_ROW = np.zeros(1, dtype=np.int64)  # the kernels' rows to compute: env 0 of a batch of one
+
+
 def _arrays(trackers, estimates, errors_m):
     tracker_pos = np.array([trackers], dtype=np.float64)
     estimate = np.array([estimates], dtype=np.float64)
@@ -24,7 +27,7 @@ def _arrays(trackers, estimates, errors_m):
 def _paper(trackers, estimates, errors_m):
     reward, terminated = np.empty(1), np.empty(1, dtype=np.bool_)
     _kernels.paper_reward(
-        *_arrays(trackers, estimates, errors_m), LAM, D_TH, E_TH, D_MAX, D_MIN, COLLISION,
+        ONE_ROW, *_arrays(trackers, estimates, errors_m), LAM, D_TH, E_TH, D_MAX, D_MIN, COLLISION,
         FAR_PENALTY, NEAR_PENALTY, TRACKER_COLLISION_PENALTY, reward, terminated,
     )  # fmt: skip
     return float(reward[0]), bool(terminated[0])
@@ -33,7 +36,7 @@ def _paper(trackers, estimates, errors_m):
 def _log_error(trackers, estimates, errors_m, floor_m=0.1):
     reward, terminated = np.empty(1), np.empty(1, dtype=np.bool_)
     _kernels.log_error_reward(
-        *_arrays(trackers, estimates, errors_m), floor_m / 1000.0, D_MAX, D_MIN, COLLISION,
+        ONE_ROW, *_arrays(trackers, estimates, errors_m), floor_m / 1000.0, D_MAX, D_MIN, COLLISION,
         FAR_PENALTY, NEAR_PENALTY, TRACKER_COLLISION_PENALTY, reward, terminated,
     )  # fmt: skip
     return float(reward[0]), bool(terminated[0])
@@ -90,7 +93,7 @@ def test_reference_reward_constants_and_terms():
     error_km = np.array([[0.002]])
     reward, terminated = np.empty(1), np.empty(1, dtype=np.bool_)
     _kernels.reference_reward(
-        tracker_pos, target_pos, origin, error_km, LAM, D_TH, E_TH, scenario.REFERENCE_ERROR_OFFSET_KM,
+        ONE_ROW, tracker_pos, target_pos, origin, error_km, LAM, D_TH, E_TH, scenario.REFERENCE_ERROR_OFFSET_KM,
         scenario.REFERENCE_DISTANCE_OFFSET_KM, 0.0, D_MAX, D_MIN, COLLISION, FAR_PENALTY,
         scenario.REFERENCE_OUT_OF_RANGE_PENALTY, NEAR_PENALTY, TRACKER_COLLISION_PENALTY, reward, terminated,
     )  # fmt: skip
