@@ -53,7 +53,6 @@ import numpy as np
 import torch
 
 from algorithms.base import EnvStepRequest, OffPolicyLearner
-from algorithms.envs import make_vector_env
 from algorithms.networks import FlatParameters
 
 
@@ -219,11 +218,17 @@ class SeedEnsemble:
         vector env (one with ``rows``); a member that has stepped already brings its env's state.
         None where some member's env cannot share (another env type, a residual wrapper): then each
         steps its own."""
-        envs = [member._require_env() for member in self.members]
-        if not all(callable(getattr(env, "rows", None)) for env in envs):
+        try:
+            envs = [member._require_env() for member in self.members]
+        except Exception:  # each member's loop raises its own error, which stops that member alone
             return None
-        first, rows = self.members[0], envs[0].num_envs
-        shared = make_vector_env(first.config.env_id, rows * len(self.members), **first.config.env_kwargs)
+        first = envs[0]
+        if not all(callable(getattr(env, "rows", None)) and type(env) is type(first) for env in envs):
+            return None
+        if any(env.config != first.config or env.autoreset != first.autoreset or env.num_envs != first.num_envs for env in envs):
+            return None
+        rows = first.num_envs
+        shared = type(first)(rows * len(envs), first.config, autoreset=first.autoreset)
         for i, (member, env) in enumerate(zip(self.members, envs)):
             view = shared.rows(i * rows, (i + 1) * rows)
             if member._obs is not None:
