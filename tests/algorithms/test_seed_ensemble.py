@@ -144,6 +144,18 @@ def test_kill_and_resume_of_an_ensemble(tmp_path):
         assert logged(tmp_path / f"whole{s}") == logged(tmp_path / f"cut{s}")
 
 
+def test_a_members_checkpoint_resumes_alone(tmp_path):
+    """A checkpoint a member wrote while its env was rows of the ensemble's batch resumes in a lone
+    learner, which ends as the lone learner trained without a break."""
+    members = [make("sac(c)", s, checkpoint_every_episodes=24) for s in (4, 6)]
+    SeedEnsemble(members).learn(24, [{"checkpoint_dir": tmp_path / f"s{s}"} for s in (4, 6)])
+    resumed = make("sac(c)", 6, checkpoint_every_episodes=24).learn(EPISODES, checkpoint_dir=tmp_path / "s6", resume=True)
+    whole = make("sac(c)", 6, checkpoint_every_episodes=24).learn(EPISODES)
+    assert resumed.num_episodes == whole.num_episodes
+    assert_tree_equal(parameters(resumed), parameters(whole))
+    assert_tree_equal(resumed.env.get_state(), whole.env.get_state())
+
+
 def logged(folder) -> list[dict]:
     """metrics.jsonl's rows without the wall-time columns."""
     rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
