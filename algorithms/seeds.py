@@ -241,26 +241,25 @@ class SeedEnsemble:
         """Give member i back an env of its own holding its rows' state (once its loop has ended)."""
         own = self._own_envs.pop(i, None)
         if own is not None:
-            view, member = self.members[i].env, self.members[i]
+            member = self.members[i]
             if member._obs is not None:
-                own.set_state(view.get_state())
+                own.set_state(member.env.get_state())
             member.env = own
 
     def _step_shared(self, shared, requests: Mapping[int, EnvStepRequest]) -> dict[int, tuple]:
         """One ``step`` of the requesting members' rows of the shared batch (the others' rows keep
         their state: those members wait at an update round or have finished); each requesting
         member's part of the result, as its own env would have returned it."""
-        rows = self.members[0].config.num_envs
+        parts = {i: self.members[i].env.slice for i in sorted(requests)}  # the rows of each member's view
         actions = np.zeros((shared.num_envs, shared.num_agents, shared.single_action_space.shape[0]), dtype=np.float32)
-        for i, request in requests.items():
-            actions[i * rows : (i + 1) * rows] = request.actions
-        stepped = np.concatenate([np.arange(i * rows, (i + 1) * rows) for i in sorted(requests)])
+        for i, part in parts.items():
+            actions[part] = requests[i].actions
+        stepped = np.concatenate([np.arange(part.start, part.stop) for part in parts.values()])
         obs, rewards, terminated, truncated, infos = shared.step(actions, rows=stepped)
-        results = {}
-        for i in requests:
-            part = slice(i * rows, (i + 1) * rows)
-            results[i] = (obs[part], rewards[part], terminated[part], truncated[part], {k: v[part] for k, v in infos.items()})
-        return results
+        return {
+            i: (obs[part], rewards[part], terminated[part], truncated[part], {k: v[part] for k, v in infos.items()})
+            for i, part in parts.items()
+        }
 
     def _groups(self, due: Mapping[int, tuple[int, int]]) -> dict[tuple[int, ...], tuple[int, int]]:
         """The due members grouped by what one engine round must share: the round's size and batch

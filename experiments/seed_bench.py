@@ -110,12 +110,13 @@ def run(
     for name, value, low in (("num_seeds", num_seeds, 2), ("episodes", episodes, 1), ("repeats", repeats, 1), ("workers", workers, 1)):
         if value < low:
             raise ValueError(f"{name}={value!r} is invalid; allowed: an integer >= {low}")
-    retain_freed_memory()  # as the ensemble does, so all runs allocate alike
-    _compile_kernels(cfg)
     if process_backend and workers < 2:
         raise ValueError(f"process_backend=True needs workers >= 2; got workers={workers}")
+    retain_freed_memory()  # as the ensemble does, so all runs allocate alike
+    _compile_kernels(cfg)
     one, many, spread, apart = [], [], [], []
     spread_steps: list[int] = []
+    apart_steps: list[int] = []
     for _ in range(repeats):
         alone = [_learner(cfg, 0)]
         one.append(_timed(alone, episodes))
@@ -125,7 +126,8 @@ def run(
             seconds, spread_steps = _timed_workers(cfg, num_seeds, episodes, workers)
             spread.append(seconds)
         if process_backend:
-            apart.append(_timed_workers(cfg, num_seeds, episodes, workers, ensemble=False)[0])
+            seconds, apart_steps = _timed_workers(cfg, num_seeds, episodes, workers, ensemble=False)
+            apart.append(seconds)
     one_s, many_s = min(one), min(many)
     steps = [m.num_gradient_steps for m in members]
     numbers = {
@@ -149,9 +151,9 @@ def run(
         )
     if process_backend:
         apart_s = min(apart)
-        numbers.update(process_backend_s=apart, process_backend_ratio=apart_s / one_s)
+        numbers.update(process_backend_s=apart, process_backend_ratio=apart_s / one_s, gradient_steps_process_backend=sorted(apart_steps))
         rows.append(
             f"| seeds 0-{num_seeds - 1}, one at a time in {min(workers, num_seeds)} processes (`--backend process`) "
-            f"| {apart_s:.1f} | {runs(apart)} | {min(spread_steps)}-{max(spread_steps)} | {apart_s / one_s:.2f} |"
+            f"| {apart_s:.1f} | {runs(apart)} | {min(apart_steps)}-{max(apart_steps)} | {apart_s / one_s:.2f} |"
         )
     return "\n".join(rows), numbers

@@ -231,15 +231,12 @@ class TrackingWorld:
         (clipped to [-1, 1] in the kernel unless ``config.clip_actions`` is False; the rows not
         stepped ignore theirs)."""
         cfg, s, tape = self.config, self.state, self.tape
-        if rows is None:
-            rows = self.all_rows
-            s.step_count += 1
-            slots = s.step_count % tape.block
-            refill = np.flatnonzero(slots == 0)
-        else:
-            s.step_count[rows] += 1
-            slots = s.step_count % tape.block  # [B]; the measurement takes those of ``rows``
-            refill = rows[slots[rows] == 0]
+        sel = slice(None) if rows is None else rows  # a slice indexes without a copy
+        rows = self.all_rows if rows is None else rows
+        s.step_count[sel] += 1
+        slots = s.step_count % tape.block
+        row_slots = slots[sel]
+        refill = rows[row_slots == 0]
         if refill.size:
             tape.fill(refill, self.rngs)
         _kernels.advance(
@@ -248,7 +245,7 @@ class TrackingWorld:
             tape.target_heading, tape.levy_step, s.target_heading, s.target_turn_rate, s.target_turn_left,
             s.target_countdown, tape.turn_interval, self._turn_interval[0], self._turn_interval[1], TURN_STEPS,
         )  # fmt: skip
-        self._measure(rows, slots if rows is self.all_rows else slots[rows])
+        self._measure(rows, row_slots)
 
     def _measure(self, rows: np.ndarray, slots: np.ndarray) -> None:
         """Ranges from every tracker to every target, then the estimator's update, for ``rows``

@@ -74,13 +74,10 @@ class TrackingScenario:
         stepped: the others get reward 0 and no termination, and keep their shaping potential.
         """
         cfg, s, est = self.config, world.state, world.estimator
-        if rows is None:
-            reward = np.empty(world.num_envs)
-            terminated = np.empty(world.num_envs, dtype=bool)
-        else:
-            reward = np.zeros(world.num_envs)
-            terminated = np.zeros(world.num_envs, dtype=bool)
+        reward = np.zeros(world.num_envs)
+        terminated = np.zeros(world.num_envs, dtype=bool)
         stepped = world.all_rows if rows is None else rows
+        sel = slice(None) if rows is None else rows  # a slice indexes without a copy
         if cfg.reward_form == "paper":
             _kernels.paper_reward(
                 stepped, s.tracker_pos, est.position, est.has_estimate, error, cfg.reward_lambda,
@@ -104,7 +101,6 @@ class TrackingScenario:
             )  # fmt: skip
         if cfg.error_shaping > 0.0:
             # F = gamma * Phi(s') - Phi(s), with Phi = 0 at a terminal state.
-            sel = slice(None) if rows is None else rows
             potential = np.where(terminated[sel], 0.0, self._potential(error[sel]))
             reward[sel] += cfg.shaping_gamma * potential - s.shaping_potential[sel]
             s.shaping_potential[sel] = potential

@@ -214,10 +214,15 @@ class TrackingVectorEnv:
         """Reset every env; an int seed gives row i the seed ``seed + i``, a list one seed per row."""
         if seed is not None or not self._seeded:
             self.seed(seed)
-        self.world.reset_rows(self.world.all_rows)
-        self.scenario.reset_rows(self.world, self.world.all_rows)
-        self._obs = self.scenario.observe(self.world)
+        self._reset_rows(slice(None))
         return self._obs, self.scenario.info(self.world, self.scenario.estimate_error_km(self.world))
+
+    def _reset_rows(self, rows: slice) -> None:
+        """New episodes for the rows ``rows``; the other rows' observations stay as they are."""
+        indices = self.world.all_rows[rows]
+        self.world.reset_rows(indices)
+        self.scenario.reset_rows(self.world, indices)
+        self._obs = self.scenario.observe(self.world, indices, self._whole_obs().copy())  # a new array: learners may hold the old one
 
     def seed(self, seed: int | Sequence[int] | None) -> None:
         """Give each row a fresh generator (``gymnasium.utils.seeding.np_random``)."""
@@ -245,9 +250,10 @@ class TrackingVectorEnv:
             raise ValueError(f"got {len(rngs)} generators; allowed: one per env ({self.num_envs})")
         self._install_generators(rngs, [True] * self.num_envs)
 
-    def _install_generators(self, rngs: list[np.random.Generator], chosen: list[bool]) -> None:
-        self.world.rngs = list(rngs)
-        self._chosen = list(chosen)
+    def _install_generators(self, rngs: list[np.random.Generator], chosen: list[bool], rows: slice = slice(None)) -> None:
+        """The generators of the rows ``rows`` (all by default); ``chosen``: seeded or the caller's."""
+        self.world.rngs[rows] = list(rngs)
+        self._chosen[rows] = list(chosen)
         self._seeded = True
 
     def step(self, actions: np.ndarray, rows: Sequence[int] | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -392,8 +398,7 @@ class TrackingVectorEnv:
             rng = np.random.Generator(getattr(np.random, saved["bit_generator"])())
             rng.bit_generator.state = saved
             rngs.append(rng)
-        world.rngs[rows] = rngs
-        self._chosen[rows] = [True] * count  # restored generators are the caller's: a pickle keeps them
+        self._install_generators(rngs, [True] * count, rows)  # restored generators are the caller's: a pickle keeps them
         if state["obs"] is not None:
             obs = self._whole_obs().copy()  # a new array: learners may hold the old one
             obs[rows] = state["obs"]
@@ -415,20 +420,6 @@ class TrackingVectorEnv:
         if not (isinstance(start, int) and isinstance(stop, int) and 0 <= start < stop <= self.num_envs):
             raise ValueError(f"rows({start!r}, {stop!r}) is invalid; allowed: integers 0 <= start < stop <= num_envs ({self.num_envs})")
         return TrackingVectorEnvRows(self, start, stop)
-
-    def reset_rows(self, rows: slice, seed: int | None) -> np.ndarray:
-        """Reset the rows ``rows`` alone (row ``start + i`` seeded ``seed + i`` when ``seed`` is given);
-        returns the observation of all rows, whose other rows are untouched."""
-        indices = self.world.all_rows[rows]
-        if seed is not None:
-            for i, row in enumerate(indices):
-                self.world.rngs[row] = seeding.np_random(int(seed) + i)[0]
-                self._chosen[row] = True
-            self._seeded = True
-        self.world.reset_rows(indices)
-        self.scenario.reset_rows(self.world, indices)
-        self._obs = self.scenario.observe(self.world, indices, self._whole_obs().copy())
-        return self._obs
 
     def close(self) -> None:
         """Nothing to release; present for the Gymnasium/SB3 vector-env contract."""
@@ -453,11 +444,12 @@ class TrackingVectorEnvRows:
         self.single_action_space = owner.single_action_space
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        seed = check_seed(seed)
-        obs = self.owner.reset_rows(self.slice, seed)
-        world = self.owner.world
-        infos = self.owner.scenario.info(world, self.owner.scenario.estimate_error_km(world))
-        return obs[self.slice], {key: value[self.slice] for key, value in infos.items()}
+        seed, owner = check_seed(seed), self.owner
+        if seed is not None:
+            owner._install_generators([seeding.np_random(seed + i)[0] for i in range(self.num_envs)], [True] * self.num_envs, self.slice)
+        owner._reset_rows(self.slice)
+        infos = owner.scenario.info(owner.world, owner.scenario.estimate_error_km(owner.world))
+        return owner._obs[self.slice], {key: value[self.slice] for key, value in infos.items()}
 
     def step(self, actions: np.ndarray):
         raise RuntimeError("rows of a TrackingVectorEnv do not step alone; step the owner (TrackingVectorEnv.step) with every row's actions")

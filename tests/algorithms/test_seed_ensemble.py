@@ -249,6 +249,7 @@ def test_bench_seeds_reports_both_timings():
     assert "seeds 0-2, 2 ensembles in 2 processes" in table and "one at a time in 2 processes" in table
     assert numbers["gradient_steps_per_seed"] == [numbers["gradient_steps_one"]] * 3
     assert numbers["gradient_steps_workers"] == [numbers["gradient_steps_one"]] * 3
+    assert numbers["gradient_steps_process_backend"] == [numbers["gradient_steps_one"]] * 3
     assert numbers["ratio"] > 0 and numbers["workers_ratio"] > 0 and numbers["process_backend_ratio"] > 0
     with pytest.raises(ValueError, match="num_seeds=1"):
         seed_bench.run(cfg, 1, 4)
