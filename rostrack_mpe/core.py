@@ -108,20 +108,22 @@ class NoiseTape:
     def fill(self, rows: np.ndarray, rngs: list[np.random.Generator]) -> None:
         """Draw the next block for each row in ``rows`` from that row's own generator."""
         gaussian = self.config.range_noise == "gaussian"
-        for row in rows:
+        for row in rows:  # each row's block is contiguous: the generators fill it in place
             rng = rngs[row]
-            shape = self.range_noise.shape[1:]
-            self.range_noise[row] = rng.standard_normal(shape) if gaussian else rng.uniform(-1.0, 1.0, shape)
+            if gaussian:
+                rng.standard_normal(out=self.range_noise[row])
+            else:
+                self.range_noise[row] = rng.uniform(-1.0, 1.0, self.range_noise.shape[1:])
             if self.dropout.size:
-                self.dropout[row] = rng.random(self.dropout.shape[1:])
+                rng.random(out=self.dropout[row])
             if self.yaw.size:
-                self.yaw[row] = rng.standard_normal(self.yaw.shape[1:])
+                rng.standard_normal(out=self.yaw[row])
             if self.target_heading.size:
                 self.target_heading[row] = rng.uniform(0.0, 2.0 * math.pi, self.target_heading.shape[1:])
             if self.levy_step.size:
                 self.levy_step[row] = _mantegna_steps(rng, self.levy_step.shape[1:])
             if self.turn_interval.size:
-                self.turn_interval[row] = rng.random(self.turn_interval.shape[1:])
+                rng.random(out=self.turn_interval[row])
 
 
 def _mantegna_steps(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
@@ -151,6 +153,14 @@ class TrackingWorld:
         self._motion = _kernels.MOTION_PRESET if config.target_preset else _MOTION_CODES[config.target_motion]
         preset = TARGET_PRESETS.get(config.target_preset or "", (0.0, 0.0, 0, 0))
         self._turn_interval = np.array(preset[2:], dtype=np.int64)  # [first, last] steps between turns
+        # A reset's uniforms per row, in this order: tracker positions (2N), headings (N), target
+        # distances, bearings and depths (M each), current speed and direction (1 each), target
+        # headings and speeds (M each), and with a preset the first turn (M).
+        n, m = config.num_trackers, config.num_targets
+        sizes = (2 * n, n, m, m, m, 1, 1, m, m, m if config.target_preset is not None else 0)
+        bounds = np.cumsum((0,) + sizes).tolist()
+        self._draw_count = bounds[-1]
+        self._draw_fields = tuple(slice(a, b) for a, b in zip(bounds[:-1], bounds[1:]))
         # One generator per env row; the faces own and (re)seed them.
         self.rngs: list[np.random.Generator] = [np.random.default_rng(row) for row in range(num_envs)]
 
@@ -161,11 +171,12 @@ class TrackingWorld:
         cfg = self.config
         n, m = cfg.num_trackers, cfg.num_targets
         preset = cfg.target_preset is not None
-        draws = np.stack([rngs[row].random(3 * n + 5 * m + 2 + (m if preset else 0)) for row in rows])
+        draws = np.empty((len(rows), self._draw_count))
+        for i, row in enumerate(rows):
+            rngs[row].random(out=draws[i])
         self.tape.fill(rows, rngs)
-        cut = np.cumsum([2 * n, n, m, m, m, 1, 1, m, m])
-        pos, heading, dist, bearing, depth, cur_speed, cur_dir, tgt_heading, tgt_speed, first_turn = np.split(
-            draws, cut, axis=1
+        pos, heading, dist, bearing, depth, cur_speed, cur_dir, tgt_heading, tgt_speed, first_turn = (
+            draws[:, field] for field in self._draw_fields
         )
         s = self.state
         # Paper setup (public code reset_world): tracker 0 uniform in the area, each target
@@ -223,7 +234,11 @@ class TrackingWorld:
         low = min(min_km, cfg.init_max_distance_km)
         distance = low + (cfg.init_max_distance_km - low) * distance_u
         angle = 2.0 * math.pi * bearing_u
-        return np.stack((np.cos(angle), np.sin(angle)), axis=-1) * distance[..., None]
+        offset = np.empty(angle.shape + (2,))
+        offset[..., 0] = np.cos(angle)
+        offset[..., 1] = np.sin(angle)
+        offset *= distance[..., None]
+        return offset
 
     # --- step
     def step(self, actions: np.ndarray, rows: np.ndarray | None = None) -> None:
