@@ -155,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("bench", help="environment and learner throughput tables; `bench learn`: wall time to a good policy", description="`rostrack bench`: env-steps/s of the PettingZoo and vector envs and learner updates/s. `rostrack bench learn`: train a config (default: fast) and evaluate it every few minutes of training wall time against the predefined path on paired states.")
-    p.add_argument("what", nargs="?", choices=("throughput", "learn", "estimators", "tracking", "seeds"), default="throughput", help="throughput tables (default), the learning-speed table, estimator speed (`estimators`: env-steps/s per estimator and particle count, and the particles-vs-error curve), moving-target accuracy (`tracking`), or the wall time of --num-seeds seeds as seed ensembles (in this process, and as `rostrack sweep` trains them on --workers processes) against one seed (`seeds`)")
+    p.add_argument("what", nargs="?", choices=("throughput", "learn", "estimators", "tracking", "seeds"), default="throughput", help="throughput tables (default), the learning-speed table, estimator speed (`estimators`: env-steps/s per estimator and particle count, the particles-vs-error curve, and processes side by side with and without the sweep's share of the cores), moving-target accuracy (`tracking`), or the wall time of --num-seeds seeds as seed ensembles (in this process, and as `rostrack sweep` trains them on --workers processes) against one seed (`seeds`)")
     p.add_argument("--config", default=None, help="bench learn: the run config to train (default fast); bench seeds: the config (default quick)")
     p.add_argument("--num-seeds", type=int, default=8, help="bench seeds: seeds in the ensemble (default 8)")
     p.add_argument("--repeats", type=int, default=2, help="bench seeds: timings of each, in turns; the fastest counts (default 2)")
@@ -428,7 +428,8 @@ def _bench_tracking(args: argparse.Namespace) -> str:
         speed = tracking_bench.speed_table(0.05 if quick else 1.0, (64,) if quick else tracking_bench.SPEED_BATCHES, (250, 1000) if quick else tracking_bench.PARTICLE_COUNTS)
         _info(speed)
         curve = tracking_bench.particle_curve((250, 1000) if quick else tracking_bench.PARTICLE_COUNTS, episodes=args.episodes or (20 if quick else 300), min_time_s=0.05 if quick else 1.0)
-        return f"## Estimator speed\n\n{speed}\n## Particles vs error vs speed\n\n{curve}"
+        shared = tracking_bench.shared_cores_table((1, 2) if quick else (1, 2, 3), min_time_s=0.2 if quick else 3.0)
+        return f"## Estimator speed\n\n{speed}\n## Particles vs error vs speed\n\n{curve}\n## Processes that share the cores\n\n{shared}"
     presets = _choices(args.presets, "--presets", ("static", *TARGET_PRESETS))
     estimators = _choices(args.estimators, "--estimators", tuple(ESTIMATORS))
     paths = _policy_names(args.paths, "--paths")

@@ -52,12 +52,14 @@ def _timed(members: list, episodes: int) -> float:
     return time.perf_counter() - start
 
 
-def _worker(cfg: RunConfig, seeds: list[int], episodes: int, ensemble: bool, barrier, results) -> None:
-    """One sweep worker: its seeds as one ensemble (else one after another), timed from the
-    barrier; puts (seconds, gradient steps per seed, error)."""
+def _worker(cfg: RunConfig, seeds: list[int], episodes: int, ensemble: bool, threads: int, barrier, results) -> None:
+    """One sweep worker on ``threads`` kernel threads, as the sweep's: its seeds as one ensemble
+    (else one after another), timed from the barrier; puts (seconds, gradient steps per seed, error)."""
     from algorithms.seeds import retain_freed_memory
+    from experiments.sweep import limit_kernel_threads
 
     try:
+        limit_kernel_threads(threads)
         retain_freed_memory()
         _compile_kernels(cfg)
         members = [_learner(cfg, seed) for seed in seeds]
@@ -72,12 +74,13 @@ def _worker(cfg: RunConfig, seeds: list[int], episodes: int, ensemble: bool, bar
 def _timed_workers(cfg: RunConfig, num_seeds: int, episodes: int, workers: int, ensemble: bool = True) -> tuple[float, list[int]]:
     """The seeds dealt out to ``workers`` spawned processes as the sweep deals them, as ensembles
     (else each seed alone, in turn); the slowest worker's seconds and every seed's gradient steps."""
-    from experiments.sweep import ensembles
+    from experiments.sweep import ensembles, threads_per_worker
 
     groups = ensembles([{"grid": {}} for _ in range(num_seeds)], workers)
     ctx = multiprocessing.get_context("spawn")
     barrier, results = ctx.Barrier(len(groups)), ctx.Queue()
-    procs = [ctx.Process(target=_worker, args=(cfg, group, episodes, ensemble, barrier, results)) for group in groups]
+    threads = threads_per_worker(len(groups))
+    procs = [ctx.Process(target=_worker, args=(cfg, group, episodes, ensemble, threads, barrier, results)) for group in groups]
     for proc in procs:
         proc.start()
     outcomes = []

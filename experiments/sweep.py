@@ -94,7 +94,10 @@ def train_job(config: str, sets: Sequence[str], out_dir: str | None, overwrite: 
         if out_dir:
             cfg = cfg.replace_sections(run={"out_dir": out_dir})
         result = training.train_run(cfg, resume=resume, overwrite=overwrite, progress=None, command=train_command(config, sets))
-        return {"ok": True, "run_dir": result["run_dir"], "final": result.get("final_eval"), "wall_s": time.perf_counter() - start}
+        return {
+            "ok": True, "run_dir": result["run_dir"], "final": result.get("final_eval"), "wall_s": time.perf_counter() - start,
+            "kernel_threads": _kernel_threads(),
+        }  # fmt: skip
     except UserError as exc:
         return {"ok": False, "error": str(exc), "wall_s": time.perf_counter() - start}
     except Exception as exc:  # report a crashed run in the table instead of losing the others
@@ -118,7 +121,33 @@ def ensemble_job(config: str, sets_per_seed: Sequence[Sequence[str]], out_dir: s
     except Exception as exc:  # report the crashed runs in the table instead of losing the other grid points
         results = [{"ok": False, "error": f"{type(exc).__name__}: {exc}"}] * len(sets_per_seed)
     wall_s = time.perf_counter() - start
-    return [{**result, "wall_s": wall_s} for result in results]
+    return [{**result, "wall_s": wall_s, "kernel_threads": _kernel_threads()} for result in results]
+
+
+def threads_per_worker(workers: int) -> int:
+    """The kernels' threads for each of ``workers`` processes that share this machine: its cores
+    divided among them, at least one. Left at numba's default (every core), each process's OpenMP
+    threads spin between parallel regions and starve the others: three processes stepping a 3 x 3
+    particle-filter env ran 2.9x faster in total at one thread each than at two
+    (docs/performance.md, "Processes that share the cores")."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, cores // workers)
+
+
+def limit_kernel_threads(threads: int) -> None:
+    """Run this process's parallel kernels on at most ``threads`` threads (a worker's initializer)."""
+    import numba
+
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+
+
+def _kernel_threads() -> int:
+    import numba
+
+    return numba.get_num_threads()
 
 
 def run_in_processes(
@@ -129,7 +158,8 @@ def run_in_processes(
     in job order (used by ``sweep`` and by ``rostrack reproduce --retrain``)."""
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    share = (threads_per_worker(workers),)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=limit_kernel_threads, initargs=share) as pool:
         futures = {pool.submit(train_job, config, sets, out_dir, overwrite, resume): i for i, (_, config, sets) in enumerate(jobs)}
         for future in as_completed(futures):
             i = futures[future]
@@ -160,7 +190,9 @@ def run_ensembles(
     jobs = ensembles(runs, workers)
     results: list[dict[str, Any] | None] = [None] * len(runs)
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+    processes = min(workers, len(jobs))
+    share = (threads_per_worker(processes),)
+    with ProcessPoolExecutor(max_workers=processes, mp_context=ctx, initializer=limit_kernel_threads, initargs=share) as pool:
         futures = {
             pool.submit(ensemble_job, config, [runs[i]["sets"] for i in members], out_dir, overwrite, resume): members
             for members in jobs
@@ -175,6 +207,12 @@ def run_ensembles(
     return results  # type: ignore[return-value]
 
 
+def _ray_train_job(*args) -> dict[str, Any]:
+    """``train_job`` as a Ray task, on the one core the task asks for."""
+    limit_kernel_threads(1)
+    return train_job(*args)
+
+
 def _run_ray(runs, config, out_dir, overwrite, progress, resume: bool = False) -> list[dict[str, Any]]:
     try:
         import ray
@@ -182,7 +220,7 @@ def _run_ray(runs, config, out_dir, overwrite, progress, resume: bool = False) -
         raise UserError("--backend ray needs Ray: pip install 'rostrack[ray]' (or use the default --backend process)") from None
     if not ray.is_initialized():
         ray.init(address=os.environ.get("RAY_ADDRESS") or None, ignore_reinit_error=True)
-    remote = ray.remote(num_cpus=1)(train_job)
+    remote = ray.remote(num_cpus=1)(_ray_train_job)
     refs = [remote.remote(config, r["sets"], out_dir, overwrite, resume) for r in runs]
     results = ray.get(refs)
     if progress:
@@ -264,7 +302,9 @@ def sweep_report(config, runs, results, wall_s, backend, workers) -> str:
             windows = list(res["final"]["windows"])
             break
     windows = windows or []
-    lines = [f"# Sweep of `{config}`", "", f"{len(runs)} runs, backend {backend}, {workers} workers, {wall_s:.0f} s wall.", ""]
+    threads = sorted({res["kernel_threads"] for res in results if "kernel_threads" in res})
+    per_worker = f" ({'/'.join(map(str, threads))} kernel threads each)" if threads else ""
+    lines = [f"# Sweep of `{config}`", "", f"{len(runs)} runs, backend {backend}, {workers} workers{per_worker}, {wall_s:.0f} s wall.", ""]
     head = "| run | seed | grid | status | " + " | ".join(f"IQM {w} (m)" for w in windows) + " | train wall (s) |"
     lines += [head, "|---|---:|---|---|" + "---:|" * len(windows) + "---:|"]
     groups: dict[str, list[list[float]]] = {}

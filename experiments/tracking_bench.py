@@ -4,7 +4,8 @@
 Speed: vector-env env-steps/s (1 tracker, 1 target, fixed random actions, auto-reset on) for each
 estimator at several batch sizes, the particle filter at several particle counts, and each one's
 ratio to the LS env at the same B, measured in the same run. The public peer's particle filter is
-quoted beside them as a reference figure (not measured here; issue 10).
+quoted beside them as a reference figure (not measured here; issue 10). Then 1-3 processes stepping
+the ``team3x3`` env side by side, on numba's default threads and on the sweep's share of the cores.
 
 Accuracy: the paper's protocol (``experiments.evaluation``, paired episodes from ``experiments.config.EVAL_SEED``)
 for every (preset, population, estimator, path): the steady-state (steps 126-200) pooled IQM, the
@@ -60,6 +61,62 @@ def speed_table(
     lines.append(
         f"| public peer PF (JAX; quoted, not measured here) | 5000 | 64 | ~{PEER_PF_STEPS_PER_S_B64:,.0f} | ~1/650 |"
     )
+    return "\n".join(lines) + "\n"
+
+
+def _shared_rate(config: Any, num_envs: int, threads: int | None, min_time_s: float, barrier, results) -> None:
+    """One of several processes stepping the env at once: its env-steps/s, on ``threads`` kernel
+    threads (None: numba's default, every core), timed from the barrier."""
+    from experiments.sweep import limit_kernel_threads
+
+    try:
+        if threads is not None:
+            limit_kernel_threads(threads)
+        config_rate(config, num_envs, min_time_s=0.1)  # kernels compiled or loaded before the barrier
+        barrier.wait()
+        results.put(config_rate(config, num_envs, min_time_s=min_time_s))
+    except Exception as exc:
+        barrier.abort()
+        results.put(f"{type(exc).__name__}: {exc}")
+
+
+def shared_cores_table(processes: Sequence[int] = (1, 2, 3), num_envs: int = 16, min_time_s: float = 3.0) -> str:
+    """Markdown table: W processes stepping the ``team3x3`` profile's env (3 x 3, medium, particle
+    filter, B = 16) side by side, their total env-steps/s with numba's default threads and with the
+    sweep's share of the cores (``experiments.sweep.threads_per_worker``)."""
+    import multiprocessing
+
+    import numba
+
+    from experiments.sweep import threads_per_worker
+    from rostrack_mpe import TrackingConfig
+
+    config = TrackingConfig(num_trackers=3, num_targets=3, target_preset="medium", estimator="pf")
+    ctx = multiprocessing.get_context("spawn")
+    lines = [
+        f"W processes side by side, each stepping a vector env of 3 trackers x 3 targets, `target_preset=medium`, "
+        f"particle filter ({config.pf_particles} particles), B = {num_envs}, auto-reset on (command: `rostrack bench estimators`).",
+        "",
+        "| processes | kernel threads each | total env-steps/s | per process |",
+        "|---:|---|---:|---:|",
+    ]
+    for workers in processes:
+        share = threads_per_worker(workers)
+        for threads in [None] if share >= numba.config.NUMBA_NUM_THREADS else [None, share]:
+            barrier, results = ctx.Barrier(workers), ctx.Queue()
+            procs = [ctx.Process(target=_shared_rate, args=(config, num_envs, threads, min_time_s, barrier, results)) for _ in range(workers)]
+            for proc in procs:
+                proc.start()
+            rates = [results.get(timeout=600) for _ in procs]
+            for proc in procs:
+                proc.join()
+            failed = [r for r in rates if isinstance(r, str)]
+            if failed:
+                raise RuntimeError(f"bench estimators: a process failed: {failed[0]}")
+            label = "numba's default (every core)" if threads is None else f"{threads} (the sweep's share)"
+            line = f"| {workers} | {label} | {sum(rates):,.0f} | {', '.join(f'{r:,.0f}' for r in rates)} |"
+            print(line, flush=True)
+            lines.append(line)
     return "\n".join(lines) + "\n"
 
 

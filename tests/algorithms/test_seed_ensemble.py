@@ -270,6 +270,23 @@ def test_sweep_deals_seeds_out_to_the_workers():
     assert ensembles(plan("quick", [1], [], []), 4) == [[0]]
 
 
+def test_sweep_workers_share_the_cores(monkeypatch):
+    import numba
+
+    from experiments import sweep
+
+    monkeypatch.setattr(sweep.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    assert [sweep.threads_per_worker(w) for w in (1, 2, 3, 4, 8)] == [4, 2, 1, 1, 1]
+    before = numba.get_num_threads()
+    try:
+        sweep.limit_kernel_threads(1)
+        assert numba.get_num_threads() == 1
+        sweep.limit_kernel_threads(10**6)  # never more than numba's pool
+        assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS
+    finally:
+        numba.set_num_threads(before)
+
+
 def test_neighbouring_seeds_play_different_episodes():
     # The vector env seeds row i with seed + i; the learner must not pass its seed straight through,
     # or seeds 1 and 2 would share three of their four rows' episodes.

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from experiments.sweep import threads_per_worker
+
 ENV = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy", "ROSTRACK_DEBUG": ""}
 TINY_TRAIN = [
     "--set", "run.episodes=40", "--set", "algo.log_every_episodes=10", "--set", "algo.checkpoint_every_episodes=20",
@@ -279,6 +281,9 @@ def test_sweep_process_pool(tmp_path):
     for seed in (1, 2):
         assert (tmp_path / "runs" / f"quick-s{seed}" / "checkpoints" / "final.pt").is_file()
     assert (tmp_path / "runs" / "quick-sweep" / "sweep.md").is_file()
+    # The two workers share the cores: each runs its kernels on its share of them, not on all.
+    runs = json.loads((tmp_path / "runs" / "quick-sweep" / "sweep.json").read_text())["runs"]
+    assert [run["kernel_threads"] for run in runs] == [threads_per_worker(2)] * 2
     dry = rostrack("sweep", "quick", "--seeds", "1,2", "--grid", "algo.alpha=0.05,0.1", "--dry-run", cwd=tmp_path)
     assert_ok(dry)
     assert "4 runs" in dry.stdout and "quick-alpha0.1-s2" in dry.stdout

@@ -36,3 +36,18 @@ def test_metrics_that_disagree_give_no_verdict():
 def test_the_same_errors_are_no_difference():
     base = np.random.default_rng(1).uniform(0.0, 1.0, (100, 200))
     assert _cells(comparison_line(_row(base.copy()), _row(base)))[9] == "no difference"
+
+
+def test_shared_cores_table_times_each_process_count_with_the_default_and_the_share():
+    import numba
+
+    from experiments import tracking_bench
+    from experiments.sweep import threads_per_worker
+
+    table = tracking_bench.shared_cores_table((1, 2), num_envs=2, min_time_s=0.05)
+    rows = [line.split("|")[1:-1] for line in table.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    two_rows = threads_per_worker(2) < numba.config.NUMBA_NUM_THREADS
+    assert [int(row[0]) for row in rows] == ([1, 2, 2] if two_rows else [1, 2])
+    assert all(float(row[2].replace(",", "")) > 0 for row in rows)
+    if two_rows:
+        assert "default" in rows[1][1] and f"{threads_per_worker(2)} (the sweep's share)" in rows[2][1]
