@@ -12,10 +12,12 @@ Learners: gradient updates per second of ours (and SB3's, with the ``bench`` ext
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import platform
+import queue
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -84,6 +86,31 @@ def vector_env_rate(num_envs: int, num_trackers: int, num_targets: int, autorese
     from rostrack_mpe import TrackingConfig
 
     return config_rate(TrackingConfig(num_trackers=num_trackers, num_targets=num_targets), num_envs, autoreset, min_time_s)
+
+
+def run_at_barrier(target: Callable[..., None], args: Sequence[tuple], what: str) -> list[Any]:
+    """One spawned process per entry of ``args``, each running ``target(*entry, barrier, results)``:
+    it sets up, waits at ``barrier`` (so all start timing together) and puts one outcome on
+    ``results``. Returns the outcomes in arrival order; a process that dies before it reports stops
+    them all with a RuntimeError naming ``what``."""
+    ctx = multiprocessing.get_context("spawn")
+    barrier, results = ctx.Barrier(len(args)), ctx.Queue()
+    procs = [ctx.Process(target=target, args=(*entry, barrier, results)) for entry in args]
+    for proc in procs:
+        proc.start()
+    outcomes: list[Any] = []
+    while len(outcomes) < len(procs):
+        try:
+            outcomes.append(results.get(timeout=1.0))
+        except queue.Empty:
+            dead = [proc.exitcode for proc in procs if proc.exitcode not in (None, 0)]
+            if dead:  # died before it could report (killed, or an error outside the target's try)
+                for proc in procs:
+                    proc.kill()
+                raise RuntimeError(f"{what}: a worker process exited with code {dead[0]}") from None
+    for proc in procs:
+        proc.join()
+    return outcomes
 
 
 def config_rate(config: Any, num_envs: int, autoreset: bool = True, min_time_s: float = 1.0) -> float:

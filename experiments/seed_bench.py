@@ -19,11 +19,10 @@ No logs or checkpoints are written. The issue's goal: S = 8 in at most 2.5x the 
 
 from __future__ import annotations
 
-import multiprocessing
-import queue
 import time
 from typing import Any
 
+from experiments.bench import run_at_barrier
 from experiments.config import RunConfig
 
 
@@ -77,24 +76,8 @@ def _timed_workers(cfg: RunConfig, num_seeds: int, episodes: int, workers: int, 
     from experiments.sweep import ensembles, threads_per_worker
 
     groups = ensembles([{"grid": {}} for _ in range(num_seeds)], workers)
-    ctx = multiprocessing.get_context("spawn")
-    barrier, results = ctx.Barrier(len(groups)), ctx.Queue()
     threads = threads_per_worker(len(groups))
-    procs = [ctx.Process(target=_worker, args=(cfg, group, episodes, ensemble, threads, barrier, results)) for group in groups]
-    for proc in procs:
-        proc.start()
-    outcomes = []
-    while len(outcomes) < len(procs):
-        try:
-            outcomes.append(results.get(timeout=1.0))
-        except queue.Empty:
-            dead = [proc.exitcode for proc in procs if proc.exitcode not in (None, 0)]
-            if dead:  # died before it could report (killed, or an error outside the worker's try)
-                for proc in procs:
-                    proc.kill()
-                raise RuntimeError(f"bench seeds: a worker process exited with code {dead[0]}") from None
-    for proc in procs:
-        proc.join()
+    outcomes = run_at_barrier(_worker, [(cfg, group, episodes, ensemble, threads) for group in groups], "bench seeds")
     errors = [error for _, _, error in outcomes if error is not None]
     if errors:
         raise RuntimeError(f"bench seeds: a worker failed: {errors[0]}")

@@ -24,7 +24,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from experiments import metrics
-from experiments.bench import config_rate
+from experiments.bench import config_rate, run_at_barrier
 from experiments.config import EVAL_SEED, STEADY_STEPS, TRANSIENT_STEPS
 from experiments.evaluation import LOST_THRESHOLD_M, evaluate_policy
 
@@ -80,22 +80,21 @@ def _shared_rate(config: Any, num_envs: int, threads: int | None, min_time_s: fl
         results.put(f"{type(exc).__name__}: {exc}")
 
 
-def shared_cores_table(processes: Sequence[int] = (1, 2, 3), num_envs: int = 16, min_time_s: float = 3.0) -> str:
-    """Markdown table: W processes stepping the ``team3x3`` profile's env (3 x 3, medium, particle
-    filter, B = 16) side by side, their total env-steps/s with numba's default threads and with the
-    sweep's share of the cores (``experiments.sweep.threads_per_worker``)."""
-    import multiprocessing
-
+def shared_cores_table(processes: Sequence[int] = (1, 2, 3), min_time_s: float = 3.0, num_envs: int | None = None) -> str:
+    """Markdown table: W processes stepping the ``team3x3`` profile's env (its ``[env]`` and
+    ``num_envs``, or ``num_envs``) side by side, their total env-steps/s with numba's default
+    threads and with the sweep's share of the cores (``experiments.sweep.threads_per_worker``)."""
     import numba
 
+    from experiments.config import load_config
     from experiments.sweep import threads_per_worker
-    from rostrack_mpe import TrackingConfig
 
-    config = TrackingConfig(num_trackers=3, num_targets=3, target_preset="medium", estimator="pf")
-    ctx = multiprocessing.get_context("spawn")
+    profile = load_config("team3x3")
+    config, num_envs = profile.env, num_envs or profile.algo["num_envs"]
     lines = [
-        f"W processes side by side, each stepping a vector env of 3 trackers x 3 targets, `target_preset=medium`, "
-        f"particle filter ({config.pf_particles} particles), B = {num_envs}, auto-reset on (command: `rostrack bench estimators`).",
+        f"W processes side by side, each stepping the `team3x3` profile's vector env ({config.num_trackers} trackers x "
+        f"{config.num_targets} targets, `target_preset={config.target_preset}`, estimator `{config.estimator}` with "
+        f"{config.pf_particles} particles), B = {num_envs}, auto-reset on (command: `rostrack bench estimators`).",
         "",
         "| processes | kernel threads each | total env-steps/s | per process |",
         "|---:|---|---:|---:|",
@@ -103,13 +102,7 @@ def shared_cores_table(processes: Sequence[int] = (1, 2, 3), num_envs: int = 16,
     for workers in processes:
         share = threads_per_worker(workers)
         for threads in [None] if share >= numba.config.NUMBA_NUM_THREADS else [None, share]:
-            barrier, results = ctx.Barrier(workers), ctx.Queue()
-            procs = [ctx.Process(target=_shared_rate, args=(config, num_envs, threads, min_time_s, barrier, results)) for _ in range(workers)]
-            for proc in procs:
-                proc.start()
-            rates = [results.get(timeout=600) for _ in procs]
-            for proc in procs:
-                proc.join()
+            rates = run_at_barrier(_shared_rate, [(config, num_envs, threads, min_time_s)] * workers, "bench estimators")
             failed = [r for r in rates if isinstance(r, str)]
             if failed:
                 raise RuntimeError(f"bench estimators: a process failed: {failed[0]}")
