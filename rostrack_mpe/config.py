@@ -120,6 +120,10 @@ class TrackingConfig:
     max_distance_km: float = 1.5  # d_max: beyond it -100 and the episode terminates
     min_distance_km: float = 0.02  # d_min: closer than this -1 and the episode terminates
     tracker_collision_km: float = 0.08  # two trackers closer than this: -10, terminate (public code)
+    # Whether eq. 8's terminal tests (far, near, collision) end the episode. False: their penalty is
+    # paid on every step a test holds and the episode runs to max_cycles, so training sees the late
+    # steps that a policy which often trips a test would otherwise never reach (docs/performance.md).
+    terminal_ends_episode: bool = True
     # reward_form="log_error": r = mean over targets of log(d_max / clip(e, floor, d_max)), plus
     # eq. 8's terminal penalties; errors below the floor earn nothing more, and no step's reward is
     # negative (so ending the episode early never pays)
@@ -143,6 +147,7 @@ class TrackingConfig:
         _check_float(self, "speed_mps", 0.0, MAX_SPEED_MPS, low_open=True)
         _check_float(self, "max_yaw_step_rad", 0.0, math.pi, low_open=True)
         _check_bool(self, "clip_actions")
+        _check_bool(self, "terminal_ends_episode")
         _check_float(self, "yaw_noise_std_rad", 0.0, math.pi)
         _check_float(self, "max_current_mps", 0.0, MAX_SPEED_MPS)
         _check_float(self, "depth_m", 0.0, 11_000.0)

@@ -69,6 +69,7 @@ class TrackingScenario:
     def reward(self, world: TrackingWorld, error: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Shared reward [B] and termination flags [B] of the step just taken: the paper's (eqs. 6-8),
         the public code's, or ``log_error`` (the log of d_max over the tracking error, with eq. 8's terminal tests).
+        With ``terminal_ends_episode`` off, the terminal penalties are paid but no episode terminates.
 
         ``error`` is ``estimate_error_km(world)`` of this step. With ``rows``, only those envs
         stepped: the others get reward 0 and no termination, and keep their shaping potential.
@@ -99,6 +100,8 @@ class TrackingScenario:
                 cfg.min_distance_km, cfg.tracker_collision_km, FAR_PENALTY, REFERENCE_OUT_OF_RANGE_PENALTY,
                 NEAR_PENALTY, TRACKER_COLLISION_PENALTY, reward, terminated,
             )  # fmt: skip
+        if not cfg.terminal_ends_episode:
+            terminated[:] = False  # the penalties stay in the reward
         if cfg.error_shaping > 0.0:
             # F = gamma * Phi(s') - Phi(s), with Phi = 0 at a terminal state.
             potential = np.where(terminated[sel], 0.0, self._potential(error[sel]))

@@ -26,6 +26,7 @@ BAD_VALUES = {
     "max_yaw_step_rad": ([0.0, -0.3, 4.0, True, NAN], "a number in (0.0, 3.14159"),
     "yaw_noise_std_rad": ([-0.01, 4.0, True, "0", NAN], "a number in [0.0, 3.14159"),
     "clip_actions": ([1, 0, "true", None, NAN], "True or False"),
+    "terminal_ends_episode": ([1, 0, "false", None], "True or False"),
     "max_current_mps": ([-0.1, 1e39, True, "0.3", NAN], "a number in [0.0, 100.0]"),
     "depth_m": ([-1.0, -15, 11_001.0, True, "15", NAN], "a number in [0.0, 11000.0]"),
     "max_depth_m": ([-1.0, 12_000.0, True, "300", NAN], "a number in [0.0, 11000.0]"),

@@ -113,3 +113,26 @@ def test_log_error_env_reward_matches_the_info_errors():
         live = ~terminated[:, 0]
         expected = np.log(1500.0 / np.clip(info["error_m"][:, 0], 0.1, 1500.0))
         np.testing.assert_allclose(reward[live, 0], expected[live], rtol=1e-5)
+
+
+def test_terminal_tests_without_ending_the_episode():
+    """terminal_ends_episode=False: two trackers flown on top of each other pay the collision penalty
+    on every step, the same reward as with the default, and the episode does not end."""
+    from rostrack_mpe import tracking_v0
+
+    rewards = {}
+    for ends in (True, False):
+        env = tracking_v0.vector_env(
+            num_envs=1, autoreset=False, num_trackers=2, reward_form="log_error", terminal_ends_episode=ends
+        )
+        env.reset(seed=3)
+        state = env.world.state
+        state.tracker_pos[:, 1] = state.tracker_pos[:, 0]
+        state.heading[:, 1] = state.heading[:, 0]
+        _, reward, terminated, _, _ = env.step(np.zeros((1, 2, 1)))
+        assert bool(terminated[0, 0]) is ends
+        rewards[ends] = float(reward[0, 0])
+        if not ends:
+            _, again, terminated, _, _ = env.step(np.zeros((1, 2, 1)))
+            assert not terminated[0, 0] and float(again[0, 0]) < 0.0  # log(1500 m / 0.1 m) < 10, the penalty
+    assert rewards[False] == rewards[True] < 0.0
