@@ -169,76 +169,34 @@ class TrackingWorld:
         """Draw a new episode for the envs in ``rows`` and take the first range (step 0)."""
         rngs = self.rngs
         cfg = self.config
-        n, m = cfg.num_trackers, cfg.num_targets
         preset = cfg.target_preset is not None
         draws = np.empty((len(rows), self._draw_count))
         for i, row in enumerate(rows):
             rngs[row].random(out=draws[i])
         self.tape.fill(rows, rngs)
-        pos, heading, dist, bearing, depth, cur_speed, cur_dir, tgt_heading, tgt_speed, first_turn = (
-            draws[:, field] for field in self._draw_fields
-        )
-        s = self.state
         # Paper setup (public code reset_world): tracker 0 uniform in the area, each target
         # 40 m..1 km from it at a uniform bearing. Trackers 1..N-1 start around target 0 at
         # OTHER_TRACKER_MIN_DISTANCE_KM..1 km, on bearings spread evenly from tracker 0's (adjacent
         # ones at least 0.5/N turn apart), so every tracker starts within init_max_distance_km of
         # target 0. Two of them can start as close as 2 * 0.3 km * sin(pi / 2N): more than the
         # default collision radius (80 m) only for N <= 11; nothing else keeps trackers apart.
-        pos = pos.reshape(len(rows), n, 2)
-        tracker_pos = np.empty((len(rows), n, 2))
-        tracker_pos[:, 0, :] = (2.0 * pos[:, 0, :] - 1.0) * cfg.init_area_km
-        target_pos = tracker_pos[:, :1, :] + self._initial_offset(dist, bearing, cfg.init_min_distance_km)
-        if n > 1:
-            first = tracker_pos[:, 0, :] - target_pos[:, 0, :]
-            base = np.arctan2(first[:, 1], first[:, 0])[:, None] / (2.0 * math.pi)
-            spread = (np.arange(1, n) + 0.5 * (pos[:, 1:, 1] - 0.5)) / n
-            offset = self._initial_offset(pos[:, 1:, 0], base + spread, OTHER_TRACKER_MIN_DISTANCE_KM)
-            tracker_pos[:, 1:, :] = target_pos[:, :1, :] + offset
-        s.tracker_pos[rows] = tracker_pos
-        s.heading[rows] = 2.0 * math.pi * heading
-        s.target_pos[rows] = target_pos
+        # Depths are uniform in [depth_m, max_depth_m], the current's speed in [0, max_current_mps]
+        # at a uniform direction, target headings uniform, and target speeds uniform in the
+        # preset's range (else in [0, max_target_speed_mps]).
+        s = self.state
         max_depth = cfg.depth_m if cfg.max_depth_m is None else cfg.max_depth_m
-        s.depth_km[rows] = (cfg.depth_m + (max_depth - cfg.depth_m) * depth) / 1000.0
-        self._depth_km_sq[rows] = s.depth_km[rows] ** 2
-        current_per_step = cfg.max_current_mps * cfg.dt_s / 1000.0 * cur_speed
-        cur_angle = 2.0 * math.pi * cur_dir
-        s.current[rows] = np.concatenate((np.cos(cur_angle), np.sin(cur_angle)), axis=1) * current_per_step
-        if preset:
-            low_mps, high_mps = cfg.target_speed_range_mps
-            speed = (low_mps + (high_mps - low_mps) * tgt_speed) * cfg.dt_s / 1000.0
-        else:
-            speed = cfg.max_target_speed_mps * cfg.dt_s / 1000.0 * tgt_speed
-        s.target_speed[rows] = speed
-        moving = cfg.target_motion == "constant_velocity"
-        tgt_angle = 2.0 * math.pi * tgt_heading
-        direction = np.stack((np.cos(tgt_angle), np.sin(tgt_angle)), axis=-1)
-        s.target_step[rows] = direction * speed[..., None] if moving else 0.0
-        s.target_heading[rows] = tgt_angle
-        s.target_turn_rate[rows] = 0.0
-        s.target_turn_left[rows] = 0
-        s.target_countdown[rows] = self._interval_steps(first_turn) if preset else 0
-        s.in_range_origin[rows] = tracker_pos
-        s.step_count[rows] = 0
-        self.estimator.reset_rows(rows, tracker_pos[:, 0, :], [rngs[row] for row in rows])
+        low_mps, high_mps = cfg.target_speed_range_mps if preset else (0.0, 0.0)
+        _kernels.start_episodes(
+            rows, draws, cfg.init_area_km, cfg.init_min_distance_km, OTHER_TRACKER_MIN_DISTANCE_KM,
+            cfg.init_max_distance_km, cfg.depth_m, max_depth - cfg.depth_m, cfg.max_current_mps * cfg.dt_s / 1000.0,
+            low_mps, high_mps - low_mps, cfg.dt_s, cfg.max_target_speed_mps * cfg.dt_s / 1000.0,
+            cfg.target_motion == "constant_velocity", preset, self._turn_interval[0],
+            self._turn_interval[1] - self._turn_interval[0] + 1, s.tracker_pos, s.heading, s.target_pos, s.depth_km,
+            self._depth_km_sq, s.current, s.target_speed, s.target_step, s.target_heading, s.target_turn_rate,
+            s.target_turn_left, s.target_countdown, s.in_range_origin, s.step_count,
+        )  # fmt: skip
+        self.estimator.reset_rows(rows, s.tracker_pos[rows, 0, :], [rngs[row] for row in rows])
         self._measure(rows, np.zeros(len(rows), dtype=np.int64))
-
-    def _interval_steps(self, u: np.ndarray) -> np.ndarray:
-        """Steps until the next heading change, U{first..last} from uniforms ``u`` in [0, 1)."""
-        first, last = self._turn_interval
-        return first + np.floor(u * (last - first + 1)).astype(np.int64)
-
-    def _initial_offset(self, distance_u: np.ndarray, bearing_u: np.ndarray, min_km: float) -> np.ndarray:
-        """Offsets [..., 2] at U(min_km, init_max) km and bearing 2 pi * bearing_u."""
-        cfg = self.config
-        low = min(min_km, cfg.init_max_distance_km)
-        distance = low + (cfg.init_max_distance_km - low) * distance_u
-        angle = 2.0 * math.pi * bearing_u
-        offset = np.empty(angle.shape + (2,))
-        offset[..., 0] = np.cos(angle)
-        offset[..., 1] = np.sin(angle)
-        offset *= distance[..., None]
-        return offset
 
     # --- step
     def step(self, actions: np.ndarray, rows: np.ndarray | None = None) -> None:

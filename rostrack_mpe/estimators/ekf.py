@@ -72,17 +72,12 @@ class ExtendedKalmanFilter(Estimator):
         self._speed_std = config.filter_speed_std_mps * config.dt_s / 1000.0
 
     def reset_rows(self, rows, origin, rngs) -> None:
+        rows = np.asarray(rows, dtype=np.int64)
         self.fix.reset_rows(rows, origin)
-        self.active[rows] = False
-        self.gated_steps[rows] = 0
-        self.nis[rows] = 1.0
-        self.ranges_used[rows] = 0
-        self.mean[rows] = 0.0
-        self.cov[rows] = 0.0
-        self.position[rows] = origin[:, None, :]
-        self.velocity[rows] = 0.0
-        self.has_estimate[rows] = False
-        self.degenerate[rows] = False
+        ekf_reset(
+            rows, np.asarray(origin, dtype=np.float64), self.active, self.gated_steps, self.nis, self.ranges_used,
+            self.mean, self.cov, self.position, self.velocity, self.has_estimate, self.degenerate,
+        )  # fmt: skip
 
     def update(self, rows, observers, ranges) -> None:
         self.fix.update(rows, observers, ranges)
@@ -108,6 +103,23 @@ class ExtendedKalmanFilter(Estimator):
 
 
 # --------------------------------------------------------------------------- kernels
+@njit(cache=True)
+def ekf_reset(rows, origin, active, gated_steps, nis, ranges_used, mean, cov, position, velocity, has_estimate, degenerate):
+    """Forget rows ``rows``: no filter, the estimate at ``origin[i]`` (in one call: a reset of one
+    row is otherwise mostly numpy's per-assignment overhead)."""
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        for m in range(active.shape[1]):
+            active[b, m] = has_estimate[b, m] = degenerate[b, m] = False
+            gated_steps[b, m] = ranges_used[b, m] = 0
+            nis[b, m] = 1.0
+            mean[b, m] = 0.0
+            cov[b, m] = 0.0
+            for k in range(2):
+                position[b, m, k] = origin[i, k]
+                velocity[b, m, k] = 0.0
+
+
 @njit(cache=True)
 def _start(mean, cov, b, m, x, y, pos_var, vel_var, scale_var):
     """Mean at (x, y) with zero velocity and scale error, and a diagonal covariance."""

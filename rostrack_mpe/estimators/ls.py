@@ -73,12 +73,10 @@ class BatchedLeastSquares:
 
     def reset_rows(self, rows: np.ndarray, origin: np.ndarray) -> None:
         """Forget everything for the envs in ``rows``; ``origin`` is [len(rows), 2] km."""
-        self.sums[rows] = 0.0
-        self.origin[rows] = origin[:, None, :]
-        self.total_points[rows] = 0
-        self.has_estimate[rows] = False
-        self.degenerate[rows] = False
-        self.estimate[rows] = origin[:, None, :]
+        ls_reset(
+            np.asarray(rows, dtype=np.int64), np.asarray(origin, dtype=np.float64), self.sums, self.origin,
+            self.total_points, self.has_estimate, self.degenerate, self.estimate,
+        )  # fmt: skip
 
     def add(self, sel, observer: np.ndarray, ranges: np.ndarray, valid: np.ndarray) -> None:
         """Add one range per (env, target) of the envs ``sel`` (a slice or index array).
@@ -161,6 +159,20 @@ class LeastSquaresEstimator(Estimator):
 
 
 # --------------------------------------------------------------------------- kernels
+@njit(cache=True)
+def ls_reset(rows, origin, sums, ls_origin, total_points, has_estimate, degenerate, estimate):
+    """Forget rows ``rows`` (one call instead of a numpy assignment per array: a reset of one row
+    is otherwise most of its cost); every target's origin and estimate at ``origin[i]``."""
+    for i in range(rows.shape[0]):
+        b = rows[i]
+        for m in range(sums.shape[1]):
+            sums[b, m] = 0.0
+            total_points[b, m] = 0
+            has_estimate[b, m] = degenerate[b, m] = False
+            for k in range(2):
+                ls_origin[b, m, k] = estimate[b, m, k] = origin[i, k]
+
+
 @njit(cache=True)
 def ls_update(
     rows, observers, ranges, sums, origin, stored, total_points, last_observer, last_range, window,
