@@ -12,7 +12,7 @@ for every (preset, population, estimator, path): the steady-state (steps 126-200
 mean of the per-step IQMs over the same window, steps 3-75, and the fraction of targets lost
 (error above 50 m after the last step), with the termination rate (collisions included); then
 every row against a reference row under both IQMs and three probabilities of improvement, with a
-verdict only where they all agree.
+verdict only where they all agree, over the steady state and again over steps 3-75.
 """
 
 from __future__ import annotations
@@ -140,7 +140,8 @@ def accuracy_table(
 ) -> tuple[str, list[dict[str, Any]]]:  # fmt: skip
     """Markdown tables of tracking accuracy for every (preset, N x M, estimator, path), then every
     row against the ``reference`` (estimator, path) of its preset and population (default: the
-    first estimator and path) under each metric (``comparison_line``). Each accuracy row also goes
+    first estimator and path) under each metric (``comparison_line``), over steps 126-200 and
+    over steps 3-75. Each accuracy row also goes
     to ``on_row`` as it is measured (default: printed)."""
     from rostrack_mpe import TrackingConfig
 
@@ -171,29 +172,31 @@ def accuracy_table(
             )
             on_row(line)
             lines.append(line)
-    lines += [
-        "",
-        f"Steps 126-200 against `{reference[0]}` + `{reference[1]}` of the same preset and N x M: change of the "
-        "pooled IQM and of the mean of per-step IQMs, probability that the row's error is lower per step "
-        "(unpaired, as rliable), per episode (RMSE over the window, unpaired) and per episode paired.",
-        "",
-        "| preset | N x M | estimator | path | pooled IQM | mean step-IQM | PoI per step | PoI per episode | "
-        "PoI paired | verdict |",
-        "|---|---|---|---|---:|---:|---:|---:|---:|---|",
-    ]
     bases = {(r["preset"], r["population"]): r for r in rows if (r["estimator"], r["path"]) == tuple(reference)}
-    for row in rows:
-        base = bases.get((row["preset"], row["population"]))
-        if base is not None and base is not row:
-            lines.append(comparison_line(row, base))
+    for window in (STEADY_STEPS, TRANSIENT_STEPS):
+        lines += [
+            "",
+            f"Steps {window[0]}-{window[1]} against `{reference[0]}` + `{reference[1]}` of the same preset and N x M: "
+            "change of the pooled IQM and of the mean of per-step IQMs, probability that the row's error is lower "
+            "per step (unpaired, as rliable), per episode (RMSE over the window, unpaired) and per episode paired.",
+            "",
+            "| preset | N x M | estimator | path | pooled IQM | mean step-IQM | PoI per step | PoI per episode | "
+            "PoI paired | verdict |",
+            "|---|---|---|---|---:|---:|---:|---:|---:|---|",
+        ]
+        for row in rows:
+            base = bases.get((row["preset"], row["population"]))
+            if base is not None and base is not row:
+                lines.append(comparison_line(row, base, window))
     return "\n".join(lines) + "\n", rows
 
 
-def comparison_line(row: dict[str, Any], base: dict[str, Any]) -> str:
-    """One markdown row: ``row`` against ``base`` over steps 126-200 under the five metrics of
-    ``metrics.comparison_values``, and whether they all agree (``metrics.direction_verdict``:
-    "lower" / "higher" / "no difference") or the verdict "depends on the metric"."""
-    values = metrics.comparison_values(metrics.window(row["errors"], *STEADY_STEPS), metrics.window(base["errors"], *STEADY_STEPS))
+def comparison_line(row: dict[str, Any], base: dict[str, Any], window: tuple[int, int] = STEADY_STEPS) -> str:
+    """One markdown row: ``row`` against ``base`` over the steps ``window`` (first, last; default
+    126-200) under the five metrics of ``metrics.comparison_values``, and whether they all agree
+    (``metrics.direction_verdict``: "lower" / "higher" / "no difference") or the verdict "depends on
+    the metric"."""
+    values = metrics.comparison_values(metrics.window(row["errors"], *window), metrics.window(base["errors"], *window))
     pooled, per_step, poi_step, poi_episode, poi_paired = (values[m] for m in metrics.COMPARISON_METRICS)
     return (
         f"| {row['preset']} | {row['population']} | {row['estimator']} | {row['path']} | {pooled:+.1%} | {per_step:+.1%} | "

@@ -382,15 +382,19 @@ def test_bench_tracking_prints_a_finite_table(tmp_path):
                     "--out", out, cwd=tmp_path)  # fmt: skip
     assert_ok(proc)
     assert proc.stdout.strip() == out.read_text().strip()  # every table on the terminal too, comparisons included
-    accuracy, comparison = out.read_text().split("Steps 126-200 against `ls` + `predefined`")
+    accuracy, comparisons = out.read_text().split("Steps 126-200 against `ls` + `predefined`")
+    steady, transient = comparisons.split("Steps 3-75 against `ls` + `predefined`")
     rows = [line for line in accuracy.splitlines() if line.startswith("| static") or line.startswith("| medium")]
     assert len(rows) == 4
     for row in rows:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert all(np.isfinite(float(c)) for c in cells[4:7]), row
         assert cells[7].endswith("%") and cells[8].endswith("%")
-    against = [line for line in comparison.splitlines() if line.startswith("| static") or line.startswith("| medium")]
-    assert [line.split("|")[3].strip() for line in against] == ["ekf", "ekf"]  # each preset's ekf row against its ls row
+    against = [
+        line for comparison in (steady, transient) for line in comparison.splitlines()
+        if line.startswith("| static") or line.startswith("| medium")
+    ]  # fmt: skip
+    assert [line.split("|")[3].strip() for line in against] == ["ekf"] * 4  # each preset's ekf row against its ls row, per window
     for row in against:
         cells = [c.strip() for c in row.strip("|").split("|")]
         assert all(0.0 <= float(c) <= 1.0 for c in cells[6:9]), row
@@ -403,7 +407,7 @@ def test_bench_tracking_flies_a_shipped_policy_beside_the_baselines(tmp_path):
                     "predefined,saca-test2b-15m-fast", "--episodes", "4", "--out", out, cwd=tmp_path)  # fmt: skip
     assert_ok(proc)
     rows = [line for line in out.read_text().splitlines() if line.startswith("| static | 1 x 1 | ls | saca-test2b-15m-fast")]
-    assert len(rows) == 2  # its accuracy row and its comparison with predefined
+    assert len(rows) == 3  # its accuracy row and its comparisons with predefined (steps 126-200, 3-75)
 
 
 @pytest.mark.parametrize(

@@ -51,3 +51,12 @@ def test_shared_cores_table_times_each_process_count_with_the_default_and_the_sh
     assert all(float(row[2].replace(",", "")) > 0 for row in rows)
     if two_rows:
         assert "default" in rows[1][1] and f"{threads_per_worker(2)} (the sweep's share)" in rows[2][1]
+
+
+def test_the_window_picks_the_steps_compared():
+    """Lower on steps 3-75 only: lower there, no difference over steps 126-200."""
+    base = np.random.default_rng(2).uniform(1.0, 2.0, (200, 200))
+    row = base.copy()
+    row[:, :75] *= 0.5
+    assert _cells(comparison_line(_row(row), _row(base), (3, 75)))[9] == "lower under every metric"
+    assert _cells(comparison_line(_row(row), _row(base)))[9] == "no difference"
