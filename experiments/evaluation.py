@@ -47,6 +47,9 @@ class EvaluationResult:
     final_target_errors: np.ndarray  # [episodes, M] metres per target after the last step
     collisions: np.ndarray  # [episodes] steps on which two trackers were closer than tracker_collision_km
     seed: int
+    # [episodes, 3] bool: which terminal tests (scenario.TERMINAL_TESTS: far, near, collision) held at
+    # the episode's first termination; None where the reward's tests are not eq. 8's (reference form)
+    termination_causes: np.ndarray | None = None
     wall_s: float = 0.0
     trajectories: dict[str, np.ndarray] | None = None  # tracker [E,T+1,N,2], estimate/target [E,T+1,M,2] km
     meta: dict[str, Any] = field(default_factory=dict)
@@ -54,6 +57,15 @@ class EvaluationResult:
     def collision_fraction(self) -> float:
         """Fraction of episodes with at least one step of two trackers in collision."""
         return float(np.mean(self.collisions > 0))
+
+    def termination_counts(self) -> dict[str, int] | None:
+        """Episodes whose first termination had each terminal test true (several can hold at once),
+        by test name; None when the causes were not recorded."""
+        from rostrack_mpe.scenario import TERMINAL_TESTS
+
+        if self.termination_causes is None:
+            return None
+        return {name: int(self.termination_causes[:, k].sum()) for k, name in enumerate(TERMINAL_TESTS)}
 
     def lost_fraction(self, threshold_m: float = LOST_THRESHOLD_M) -> float:
         """Fraction of targets (over episodes x targets) whose final error exceeds ``threshold_m``."""
@@ -121,6 +133,7 @@ def evaluate_policy(
     n, m = config.num_trackers, config.num_targets
     final_target = np.zeros((episodes, m))
     collisions = np.zeros(episodes, dtype=np.int64)
+    causes = None if config.reward_form == "reference" else np.zeros((episodes, 3), dtype=bool)
     traj = None
     if keep:
         traj = {
@@ -159,6 +172,8 @@ def evaluate_policy(
             returns[start : start + b] += rewards[:, 0]
             now = term[:, 0] & ~done_any
             first_term[start : start + b][now] = t + 1
+            if causes is not None and now.any():
+                causes[start : start + b][now] = venv.scenario.terminal_tests(venv.world)[now]
             done_any |= term[:, 0]
             if n > 1:
                 collisions[start : start + b] += _collided(venv.world.state.tracker_pos, config.tracker_collision_km)
@@ -176,6 +191,7 @@ def evaluate_policy(
         final_target_errors=final_target,
         collisions=collisions,
         seed=seed,
+        termination_causes=causes,
         wall_s=time.perf_counter() - start_time,
         trajectories=traj,
         meta={"depth_m": config.depth_m, "ls_window": config.ls_window},
@@ -242,6 +258,7 @@ def summarize(
             "terminated_episodes": int(res.terminated.sum()),
             "lost_target_fraction": res.lost_fraction(),  # final error above LOST_THRESHOLD_M
             "collision_episodes": int((res.collisions > 0).sum()),
+            "terminated_by": res.termination_counts(),  # episodes whose first termination had each test true
             "mean_return": float(res.returns.mean()),
             "final_error_iqm_m": metrics.iqm(res.errors[:, -1]),
             "windows": {},
@@ -286,6 +303,7 @@ def save_result(result: EvaluationResult, folder: Any) -> dict[str, str]:
         final_target_errors=result.final_target_errors,
         collisions=result.collisions,
         seed=result.seed,
+        **({} if result.termination_causes is None else {"termination_causes": result.termination_causes}),
     )
     return {"errors": str(errors_path), "episodes": str(extras)}
 

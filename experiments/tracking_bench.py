@@ -10,7 +10,8 @@ the ``team3x3`` env side by side, on numba's default threads and on the sweep's 
 Accuracy: the paper's protocol (``experiments.evaluation``, paired episodes from ``experiments.config.EVAL_SEED``)
 for every (preset, population, estimator, path): the steady-state (steps 126-200) pooled IQM, the
 mean of the per-step IQMs over the same window, steps 3-75, and the fraction of targets lost
-(error above 50 m after the last step), with the termination rate (collisions included); then
+(error above 50 m after the last step), with the termination rate and which of eq. 8's terminal
+tests (far, near, tracker collision) ended the episodes; then
 every row against a reference row under both IQMs and three probabilities of improvement, with a
 verdict only where they all agree, over the steady state and again over steps 3-75.
 """
@@ -127,6 +128,7 @@ def evaluate_row(config: Any, path: str, episodes: int) -> dict[str, Any]:
         "early_iqm": metrics.iqm(metrics.window(result.errors, *TRANSIENT_STEPS)),
         "lost": result.lost_fraction(LOST_THRESHOLD_M),
         "terminated": float(result.terminated.mean()),
+        "terminated_by": {name: count / episodes for name, count in (result.termination_counts() or {}).items()},
         "wall_s": time.perf_counter() - start,
         "errors": result.errors,
     }
@@ -157,8 +159,9 @@ def accuracy_table(
         f"{episodes} paired episodes (seed {EVAL_SEED:,}), range noise sigma {range_noise_m:g} m; IQM errors in m; "
         f"lost: targets with error > {LOST_THRESHOLD_M:g} m after step 200.",
         "",
-        "| preset | N x M | estimator | path | IQM 126-200 | mean of per-step IQMs 126-200 | IQM 3-75 | lost | terminated |",
-        "|---|---|---|---|---:|---:|---:|---:|---:|",
+        "| preset | N x M | estimator | path | IQM 126-200 | mean of per-step IQMs 126-200 | IQM 3-75 | lost | terminated | "
+        "terminated by far / near / collision |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     rows = []
     for preset, n, m, estimator, cfg in cases:
@@ -168,7 +171,8 @@ def accuracy_table(
             rows.append(row)
             line = (
                 f"| {row['preset']} | {row['population']} | {estimator} | {path} | {row['steady_iqm']:.2f} | "
-                f"{row['steady_mean_step_iqm']:.2f} | {row['early_iqm']:.2f} | {row['lost']:.1%} | {row['terminated']:.1%} |"
+                f"{row['steady_mean_step_iqm']:.2f} | {row['early_iqm']:.2f} | {row['lost']:.1%} | {row['terminated']:.1%} | "
+                f"{' / '.join(f'{v:.1%}' for v in row['terminated_by'].values()) or '-'} |"
             )
             on_row(line)
             lines.append(line)

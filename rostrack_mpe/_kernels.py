@@ -285,10 +285,10 @@ def _nearest_tracker(tracker_pos, b, x, y):
 
 
 @njit(cache=True)
-def _terminal_penalty(tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km,
-                      far_penalty, near_penalty, collision_penalty):  # fmt: skip
-    """r_terminal of env ``b`` (eq. 8) and whether the episode ends: some tracker's nearest estimated
-    target beyond ``max_distance`` or closer than ``min_distance``, or two trackers collided."""
+def _terminal_tests(tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km):
+    """Eq. 8's terminal tests of env ``b``: (far, near, collided): some tracker's nearest estimated
+    target beyond ``max_distance``, some tracker's nearest estimated target closer than
+    ``min_distance``, two trackers closer than ``collision_km``."""
     num_trackers, num_targets = tracker_pos.shape[1], estimate.shape[1]
     far = False
     near = False
@@ -302,7 +302,23 @@ def _terminal_penalty(tracker_pos, estimate, has_estimate, b, max_distance, min_
         if nearest < math.inf:
             far |= nearest > max_distance
             near |= nearest < min_distance
-    collided = num_trackers > 1 and _tracker_collided(tracker_pos, b, collision_km)
+    return far, near, num_trackers > 1 and _tracker_collided(tracker_pos, b, collision_km)
+
+
+@njit(cache=True)
+def terminal_tests(tracker_pos, estimate, has_estimate, max_distance, min_distance, collision_km, out):
+    """``_terminal_tests`` of every env into ``out`` [B, 3] bool (far, near, collided)."""
+    for b in range(out.shape[0]):
+        out[b, 0], out[b, 1], out[b, 2] = _terminal_tests(
+            tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km
+        )
+
+
+@njit(cache=True)
+def _terminal_penalty(tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km,
+                      far_penalty, near_penalty, collision_penalty):  # fmt: skip
+    """r_terminal of env ``b`` (eq. 8) and whether the episode ends (``_terminal_tests``)."""
+    far, near, collided = _terminal_tests(tracker_pos, estimate, has_estimate, b, max_distance, min_distance, collision_km)
     penalty = 0.0
     if far:
         penalty += far_penalty

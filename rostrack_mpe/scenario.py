@@ -21,6 +21,8 @@ REFERENCE_OUT_OF_RANGE_PENALTY = 0.1
 FAR_PENALTY = 100.0  # r_terminal for d_hat > d_max (eq. 8)
 NEAR_PENALTY = 1.0  # r_terminal for d_hat < d_min (eq. 8)
 TRACKER_COLLISION_PENALTY = 10.0  # two trackers closer than tracker_collision_km (public code)
+# The terminal tests of eq. 8 (and the public code's collision test), in the columns of terminal_tests.
+TERMINAL_TESTS = ("far", "near", "collision")
 
 
 class TrackingScenario:
@@ -108,6 +110,20 @@ class TrackingScenario:
             reward[sel] += cfg.shaping_gamma * potential - s.shaping_potential[sel]
             s.shaping_potential[sel] = potential
         return reward, terminated
+
+    def terminal_tests(self, world: TrackingWorld) -> np.ndarray | None:
+        """Which of eq. 8's terminal tests hold now, per env [B, 3] bool, columns ``TERMINAL_TESTS``
+        (what ends an episode under the ``paper`` and ``log_error`` rewards); None under the
+        ``reference`` reward, whose tests are the public code's (true distances, a two-stage range rule)."""
+        if self.config.reward_form == "reference":
+            return None
+        cfg, est = self.config, world.estimator
+        out = np.empty((world.num_envs, len(TERMINAL_TESTS)), dtype=bool)
+        _kernels.terminal_tests(
+            world.state.tracker_pos, est.position, est.has_estimate, cfg.max_distance_km, cfg.min_distance_km,
+            cfg.tracker_collision_km, out,
+        )  # fmt: skip
+        return out
 
     def info(self, world: TrackingWorld, error: np.ndarray) -> dict[str, np.ndarray]:
         """Per-env arrays that evaluation reads (the policy sees only the observation)."""

@@ -144,3 +144,41 @@ def test_collisions_and_lost_targets_are_counted_per_episode(tmp_path):
     assert entry["lost_target_fraction"] == float(np.mean(straight.final_target_errors > 50.0))
     saved = np.load(save_result(straight, tmp_path)["episodes"])
     assert saved["collisions"].tolist() == [5, 5, 5, 5] and saved["final_target_errors"].shape == (4, 2)
+
+
+class RandomTurns:
+    name = "random-turns"
+
+    def __init__(self, seed):
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, obs):
+        return self.rng.uniform(-1.0, 1.0, obs.shape[:2] + (1,))
+
+
+def test_termination_causes_are_the_terminal_tests_at_the_first_termination():
+    """Recomputed from the recorded trajectories: at each episode's first termination, some tracker's
+    nearest estimate beyond d_max (far) or within d_min (near), or two trackers within the collision
+    radius; no cause for an episode that never terminated."""
+    cfg = TrackingConfig(num_trackers=2, num_targets=2, estimator="ekf", target_preset="medium")
+    res = evaluate_policy(RandomTurns(0), cfg, episodes=24, steps=80, record=True)
+    assert res.terminated.any() and not res.terminated.all()
+    traj = res.trajectories
+    for e in range(res.episodes):
+        t = res.first_termination[e]
+        if t == 0:
+            assert not res.termination_causes[e].any()
+            continue
+        trackers, estimates, known = traj["tracker"][e, t], traj["estimate"][e, t], traj["has_estimate"][e, t]
+        gaps = np.linalg.norm(trackers[:, None] - estimates[None, known], axis=-1)
+        nearest = gaps.min(axis=1) if known.any() else np.full(2, np.nan)
+        collided = np.linalg.norm(trackers[0] - trackers[1]) < cfg.tracker_collision_km
+        expected = [(nearest > cfg.max_distance_km).any(), (nearest < cfg.min_distance_km).any(), collided]
+        assert res.termination_causes[e].tolist() == expected
+    counts = res.termination_counts()
+    assert list(counts) == ["far", "near", "collision"] and sum(counts.values()) >= res.terminated.sum()
+
+
+def test_no_termination_causes_under_the_reference_reward():
+    res = evaluate_policy(RandomTurns(1), TrackingConfig(reward_form="reference"), episodes=4, steps=20)
+    assert res.termination_causes is None and res.termination_counts() is None
