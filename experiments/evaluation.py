@@ -118,8 +118,13 @@ def evaluate_policy(
     that changes nothing else, so its episodes stay paired with the other policies'.
     """
     from rostrack_mpe import TrackingConfig, tracking_v0
+    from rostrack_mpe.scenario import TERMINAL_TESTS
 
     config = config if config is not None else TrackingConfig()
+    if not config.terminal_ends_episode:
+        # Episodes fly on after a terminal test either way; this only makes `terminated` count the
+        # tests, as for every other config, when the policy was trained through them.
+        config = config.replace(terminal_ends_episode=True)
     if getattr(policy, "clip_actions", True) is False:
         config = config.replace(clip_actions=False)
     if episodes < 1 or steps < 1:
@@ -133,7 +138,7 @@ def evaluate_policy(
     n, m = config.num_trackers, config.num_targets
     final_target = np.zeros((episodes, m))
     collisions = np.zeros(episodes, dtype=np.int64)
-    causes = None if config.reward_form == "reference" else np.zeros((episodes, 3), dtype=bool)
+    causes = None if config.reward_form == "reference" else np.zeros((episodes, len(TERMINAL_TESTS)), dtype=bool)
     traj = None
     if keep:
         traj = {

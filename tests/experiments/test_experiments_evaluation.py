@@ -182,3 +182,14 @@ def test_termination_causes_are_the_terminal_tests_at_the_first_termination():
 def test_no_termination_causes_under_the_reference_reward():
     res = evaluate_policy(RandomTurns(1), TrackingConfig(reward_form="reference"), episodes=4, steps=20)
     assert res.termination_causes is None and res.termination_counts() is None
+
+
+def test_terminations_are_counted_for_a_config_that_trains_through_them():
+    """terminal_ends_episode only changes training: the same episodes evaluate identically."""
+    cfg = TrackingConfig(num_trackers=2, estimator="ekf", target_preset="medium")
+    ends = evaluate_policy(RandomTurns(2), cfg, episodes=12, steps=60)
+    through = evaluate_policy(RandomTurns(2), cfg.replace(terminal_ends_episode=False), episodes=12, steps=60)
+    assert ends.terminated.any()
+    np.testing.assert_array_equal(through.terminated, ends.terminated)
+    np.testing.assert_array_equal(through.termination_causes, ends.termination_causes)
+    np.testing.assert_array_equal(through.errors, ends.errors)
