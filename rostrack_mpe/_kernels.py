@@ -87,26 +87,25 @@ def advance(
 # --------------------------------------------------------------------------- reset
 @njit(cache=True)
 def start_episodes(
-    rows, draws, area_km, target_min_km, other_min_km, max_distance_km, depth_m, depth_span_m,
+    rows, draws, starts, area_km, target_min_km, other_min_km, max_distance_km, depth_m, depth_span_m,
     current_per_step, speed_low, speed_span, dt_s, speed_factor, moving, preset, turn_first, turn_count,
     tracker_pos, heading, target_pos, depth_km, depth_sq, current, target_speed, target_step,
     target_heading, target_turn_rate, target_turn_left, target_countdown, in_range_origin, step_count,
 ):  # fmt: skip
-    """A new episode's state for the envs in ``rows`` from their uniforms ``draws[i]``, in the layout
-    of ``TrackingWorld._draw_fields`` (the paper's setup; ``TrackingWorld.reset_rows`` says what
-    each quantity is). Target speeds, km per step, are ``(speed_low + speed_span * u) * dt_s / 1000``
-    (a preset's range, m/s) or ``speed_factor * u``."""
-    num_trackers, num_targets = tracker_pos.shape[1], target_pos.shape[1]
-    n, m = num_trackers, num_targets
-    heading_at, dist_at, bearing_at, depth_at = 2 * n, 3 * n, 3 * n + m, 3 * n + 2 * m
-    speed_at, direction_at = 3 * n + 3 * m, 3 * n + 3 * m + 1
-    target_heading_at, target_speed_at, turn_at = 3 * n + 3 * m + 2, 3 * n + 4 * m + 2, 3 * n + 5 * m + 2
+    """A new episode's state for the envs in ``rows`` from their uniforms ``draws[i]``, whose ten
+    quantities start at ``starts`` (``TrackingWorld.__init__`` lays them out; ``reset_rows`` says
+    what each is: the paper's setup). Target speeds, km per step, are
+    ``(speed_low + speed_span * u) * dt_s / 1000`` (a preset's range, m/s) or ``speed_factor * u``."""
+    n, m = tracker_pos.shape[1], target_pos.shape[1]
+    pos_at, heading_at, dist_at, bearing_at, depth_at = starts[0], starts[1], starts[2], starts[3], starts[4]
+    speed_at = starts[5]
+    direction_at, target_heading_at, target_speed_at, turn_at = starts[6], starts[7], starts[8], starts[9]
     target_low = min(target_min_km, max_distance_km)
     other_low = min(other_min_km, max_distance_km)
     for i in range(rows.shape[0]):
         b, u = rows[i], draws[i]
-        x0 = (2.0 * u[0] - 1.0) * area_km
-        y0 = (2.0 * u[1] - 1.0) * area_km
+        x0 = (2.0 * u[pos_at] - 1.0) * area_km
+        y0 = (2.0 * u[pos_at + 1] - 1.0) * area_km
         tracker_pos[b, 0, 0], tracker_pos[b, 0, 1] = x0, y0
         for j in range(m):
             distance = target_low + (max_distance_km - target_low) * u[dist_at + j]
@@ -117,8 +116,8 @@ def start_episodes(
             # Trackers 1..N-1 on bearings spread evenly from tracker 0's, as seen from target 0.
             base = math.atan2(y0 - target_pos[b, 0, 1], x0 - target_pos[b, 0, 0]) / TWO_PI
             for j in range(1, n):
-                spread = (j + 0.5 * (u[2 * j + 1] - 0.5)) / n
-                distance = other_low + (max_distance_km - other_low) * u[2 * j]
+                spread = (j + 0.5 * (u[pos_at + 2 * j + 1] - 0.5)) / n
+                distance = other_low + (max_distance_km - other_low) * u[pos_at + 2 * j]
                 angle = TWO_PI * (base + spread)
                 tracker_pos[b, j, 0] = target_pos[b, 0, 0] + math.cos(angle) * distance
                 tracker_pos[b, j, 1] = target_pos[b, 0, 1] + math.sin(angle) * distance

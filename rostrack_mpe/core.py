@@ -158,9 +158,9 @@ class TrackingWorld:
         # headings and speeds (M each), and with a preset the first turn (M).
         n, m = config.num_trackers, config.num_targets
         sizes = (2 * n, n, m, m, m, 1, 1, m, m, m if config.target_preset is not None else 0)
-        bounds = np.cumsum((0,) + sizes).tolist()
-        self._draw_count = bounds[-1]
-        self._draw_fields = tuple(slice(a, b) for a, b in zip(bounds[:-1], bounds[1:]))
+        bounds = np.cumsum((0,) + sizes)
+        self._draw_count = int(bounds[-1])
+        self._draw_starts = bounds[:-1].astype(np.int64)  # where each quantity starts in a row of draws
         # One generator per env row; the faces own and (re)seed them.
         self.rngs: list[np.random.Generator] = [np.random.default_rng(row) for row in range(num_envs)]
 
@@ -187,7 +187,7 @@ class TrackingWorld:
         max_depth = cfg.depth_m if cfg.max_depth_m is None else cfg.max_depth_m
         low_mps, high_mps = cfg.target_speed_range_mps if preset else (0.0, 0.0)
         _kernels.start_episodes(
-            rows, draws, cfg.init_area_km, cfg.init_min_distance_km, OTHER_TRACKER_MIN_DISTANCE_KM,
+            rows, draws, self._draw_starts, cfg.init_area_km, cfg.init_min_distance_km, OTHER_TRACKER_MIN_DISTANCE_KM,
             cfg.init_max_distance_km, cfg.depth_m, max_depth - cfg.depth_m, cfg.max_current_mps * cfg.dt_s / 1000.0,
             low_mps, high_mps - low_mps, cfg.dt_s, cfg.max_target_speed_mps * cfg.dt_s / 1000.0,
             cfg.target_motion == "constant_velocity", preset, self._turn_interval[0],
