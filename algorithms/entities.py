@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from algorithms.envs import residual_composer
 from algorithms.multiagent import SharedLayout
 
 NETWORKS = ("mlp", "deepsets")
@@ -322,22 +323,35 @@ class EntityLearnerMixin:
     def set_entity_layout(self, layout) -> EntityLayout | None:
         """Make the networks read observations of ``layout`` (an ``EntityLayout`` or a
         ``TrackingConfig`` of paper layout, with the same velocity slots as the training env);
-        returns the previous layout."""
+        returns the previous layout. A residual learner's base path is rebuilt for that config
+        (so it needs the config, or the training layout back)."""
         if self.train_entity_layout is None:
             raise ValueError(
                 f"set_entity_layout needs network='deepsets'; this learner has network={self.config.network!r}"
             )
-        layout = coerce_layout(layout)
+        config, layout = layout, coerce_layout(layout)
         if layout.velocity != self.train_entity_layout.velocity:
             have = "carries" if self.train_entity_layout.velocity else "does not carry"
             raise ValueError(
                 f"the networks were built for an estimator that {have} target velocity; the layout "
                 f"{layout.describe()} differs (use an estimator of the same kind: ekf/pf vs ls)"
             )
+        composer = self.to_env_action
+        if composer is not None:
+            # a residual learner's predict adds a base path, which must be built for this env's size
+            if not isinstance(config, EntityLayout):  # a TrackingConfig
+                composer = composer.for_config(config)
+            elif layout == self.train_entity_layout:
+                composer = residual_composer(self.config.env_id, self.config.env_kwargs)
+            else:
+                raise ValueError(
+                    "a residual learner's base path is built for an env config: pass the TrackingConfig, not a layout"
+                )
         previous = self.entity_layout
         for net in self._networks().values():
             net.layout = layout
         self.entity_layout = layout
+        self.to_env_action = composer
         return previous
 
     @contextlib.contextmanager

@@ -19,7 +19,6 @@ the plain values a checkpoint records (``tracking_env_kwargs`` writes them for a
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -216,16 +215,16 @@ def tracking_env_kwargs(config: Any, residual_base: str | None = None, residual_
     return kwargs
 
 
-def residual_composer(env_id: str, env_kwargs: dict[str, Any]) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
-    """For a residual tracking env: ``f(obs, output) -> action``, the action that env steps with for
-    a learner's output (``rostrack_mpe.residual.compose`` with its base path and scale); else None."""
+def residual_composer(env_id: str, env_kwargs: dict[str, Any]) -> Any:
+    """For a residual tracking env: its ``rostrack_mpe.residual.ResidualComposer`` (``f(obs, output)
+    -> action``, the action that env steps with for a learner's output: the base path plus the
+    scaled correction); else None."""
     if env_id != "tracking" or env_kwargs.get("residual_base") is None:
         return None
-    from rostrack_mpe.residual import check_scale, compose, residual_base
+    from rostrack_mpe.residual import ResidualComposer
 
     config, base_name, scale = _tracking_parts(env_kwargs)
-    base, scale = residual_base(base_name, config), check_scale(scale)
-    return lambda obs, output: compose(base(obs), output, scale)
+    return ResidualComposer(base_name, config, scale)
 
 
 def env_differences(saved: tuple[str, dict[str, Any]], current: tuple[str, dict[str, Any]]) -> list[str]:
@@ -252,5 +251,5 @@ def _tracking_parts(kwargs: dict[str, Any]) -> tuple[Any, str | None, float]:
     fields = dict(kwargs)
     base, scale = fields.pop("residual_base", None), fields.pop("residual_scale", None)
     if base is None and scale is not None:
-        raise ValueError(f"residual_scale={scale!r} needs residual_base; allowed: residual_base='predefined' with it, or neither")
+        raise ValueError(f"residual_scale={scale!r} needs residual_base; allowed: residual_base (a base path) with it, or neither")
     return TrackingConfig.from_dict(fields), base, 1.0 if scale is None else scale

@@ -50,7 +50,7 @@ SECTIONS = ("run", "env", "algo", "eval")
 TOP_LEVEL_KEYS = ("env_id",)
 ALGORITHMS = ("ddpg", "td3", "sac")
 BASELINES = ("predefined", "reference-orbit", "reference-orbit-clipped", "straight", "lead", "assignment", "predefined-truth")
-RESIDUAL_BASES = ("", "predefined")  # "" + rostrack_mpe.residual.RESIDUAL_BASES; checked in tests
+RESIDUAL_BASES = ("", "predefined", "lead", "assignment")  # "" + rostrack_mpe.residual.RESIDUAL_BASES; checked in tests
 ENV_PRESETS = ("test1", "test2a", "test2b")
 # [algo] preset: the four learners the paper compares (section V-B), each an algorithm and the
 # [algo] values Table I gives it; keys written beside the preset replace its values.
@@ -154,7 +154,8 @@ class RunSection:
     eval_episodes: int = _spec("int", 20, low=1, high=100_000)  # episodes of a periodic evaluation
     out_dir: str = _spec("str", "runs")
     # Residual actions (rostrack_mpe.residual): "" = the learner sets the heading change itself;
-    # "predefined" = its action, times residual_scale, is a correction added to the predefined path's.
+    # a base path ("predefined", "lead", "assignment") = its action, times residual_scale, is a
+    # correction added to that path's.
     residual_base: str = _spec("choice", "", choices=RESIDUAL_BASES)
     # action = base + scale * learned; the same (0, 1] as rostrack_mpe.residual.check_scale
     residual_scale: float = _spec("float", 1.0, low=0.0, high=1.0, low_open=True)
@@ -381,7 +382,7 @@ def from_dict(raw: Mapping[str, Any], source: str = "<dict>", name_default: str 
         run = dataclasses.replace(run, name=name_default)
     _check_name(run.name, source)
     if run.residual_scale != 1.0 and not run.residual_base:
-        raise ConfigError(f"{source}: [run] residual_scale = {run.residual_scale!r} needs residual_base (allowed: 'predefined')")
+        raise ConfigError(f"{source}: [run] residual_scale = {run.residual_scale!r} needs residual_base (allowed: {', '.join(map(repr, RESIDUAL_BASES[1:]))})")
     evaluation = _section(EvalSection, "eval", raw.get("eval", {}), source)
     env = _env_section(TrackingConfig, dict(raw.get("env", {})), source)
     algo = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in algo.items()}

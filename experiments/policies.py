@@ -93,7 +93,11 @@ class LearnedPolicy:
         return compose(self.residual_base(obs), actions, self.residual_scale)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        """Stateless (feed-forward actors)."""
+        """The actors are feed-forward; a residual base with per-episode state (the assignment
+        path) restarts for the envs in ``mask``."""
+        for base in (getattr(self.learner, "to_env_action", None), self.residual_base):
+            if base is not None:
+                base.reset(mask)
 
 
 def baseline(name: str, config: Any) -> Any:

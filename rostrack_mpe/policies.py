@@ -655,7 +655,8 @@ class AssignmentPath(_Policy):
 
     State: the assignment per env (sized from the first batch; a batch of another size starts
     afresh). ``reset(mask)`` with a [B] or [B, N] mask restarts the envs where any tracker is
-    masked (an env's trackers end together); ``reset()`` restarts all.
+    masked (an env's trackers end together); ``reset()`` restarts all; ``get_state`` /
+    ``set_state`` save and restore it (``rostrack_mpe.residual`` checkpoints it with the env).
     """
 
     def __init__(
@@ -696,6 +697,28 @@ class AssignmentPath(_Policy):
             self._resize(0)  # another batch: the next call starts fresh
             return
         self.fresh[mask if mask.ndim == 1 else mask.any(axis=1)] = True
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """The per-env assignment state (copies), for ``set_state``: a residual env checkpoints it."""
+        return {"assignment": self.assignment.copy(), "assigned_known": self.assigned_known.copy(), "fresh": self.fresh.copy()}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what ``get_state`` returned (for the same N trackers and M targets)."""
+        n, m = self.config.num_trackers, self.config.num_targets
+        if not isinstance(state, dict) or set(state) != {"assignment", "assigned_known", "fresh"}:
+            raise ValueError("AssignmentPath.set_state needs the dict of its own get_state() (keys 'assigned_known', 'assignment', 'fresh')")
+        assignment = np.asarray(state["assignment"])
+        b = assignment.shape[0] if assignment.ndim == 2 else -1
+        shapes = {"assignment": (b, n), "assigned_known": (b, m), "fresh": (b,)}
+        for key, shape in shapes.items():
+            if np.shape(state[key]) != shape:
+                raise ValueError(f"AssignmentPath state {key!r} has shape {np.shape(state[key])}; expected {shape} for {n} trackers x {m} targets")
+        if assignment.size and not (0 <= assignment.min() and assignment.max() < m):
+            raise ValueError(f"AssignmentPath state 'assignment' holds targets outside 0..{m - 1}")
+        self._resize(b)
+        self.assignment[:] = assignment
+        self.assigned_known[:] = state["assigned_known"]
+        self.fresh[:] = state["fresh"]
 
     def _resize(self, b: int) -> None:
         n, m = self.config.num_trackers, self.config.num_targets
