@@ -256,20 +256,22 @@ def test_checkpoints_are_pruned_and_can_skip_the_replay_buffer(tmp_path):
     assert restored.num_episodes >= 120
 
 
-@pytest.mark.parametrize("residual", [False, True], ids=["plain", "residual"])
-def test_resume_on_the_tracking_env(tmp_path, residual):
-    """rostrack_mpe's vector env (and its residual-action wrapper) has get_state/set_state: a
-    resumed run continues bit for bit."""
+@pytest.mark.parametrize("base", ["", "predefined", "assignment"], ids=["plain", "residual", "residual-assignment"])
+def test_resume_on_the_tracking_env(tmp_path, base):
+    """rostrack_mpe's vector env (and its residual-action wrapper, with a stateless base and with
+    the assignment's per-episode state) has get_state/set_state: a resumed run continues bit for
+    bit."""
     tracking_v0 = pytest.importorskip("rostrack_mpe.tracking_v0")
     from rostrack_mpe.residual import ResidualVectorEnv
 
-    env_kwargs = {"max_cycles": 10, **({"residual_base": "predefined"} if residual else {})}
+    team = {"num_trackers": 2, "num_targets": 2, "estimator": "ekf"} if base == "assignment" else {}
+    env_kwargs = {"max_cycles": 10, **team, **({"residual_base": base} if base else {})}
     config = SACConfig(**{**SMALL, "env_id": "tracking", "env_kwargs": env_kwargs})
-    assert isinstance(SAC(config).env, ResidualVectorEnv) is residual  # built from the config
+    assert isinstance(SAC(config).env, ResidualVectorEnv) is bool(base)  # built from the config
 
     def env():
-        plain = tracking_v0.vector_env(num_envs=8, max_cycles=10)
-        return ResidualVectorEnv(plain) if residual else plain
+        plain = tracking_v0.vector_env(num_envs=8, max_cycles=10, **team)
+        return ResidualVectorEnv(plain, base) if base else plain
 
     def kill(learner, row):
         if row["episodes"] >= 120:
