@@ -329,7 +329,7 @@ class EntityLearnerMixin:
             raise ValueError(
                 f"set_entity_layout needs network='deepsets'; this learner has network={self.config.network!r}"
             )
-        config, layout = layout, coerce_layout(layout)
+        given, layout = layout, coerce_layout(layout)  # a TrackingConfig given is kept for the base path
         if layout.velocity != self.train_entity_layout.velocity:
             have = "carries" if self.train_entity_layout.velocity else "does not carry"
             raise ValueError(
@@ -339,8 +339,8 @@ class EntityLearnerMixin:
         composer = self.to_env_action
         if composer is not None:
             # a residual learner's predict adds a base path, which must be built for this env's size
-            if not isinstance(config, EntityLayout):  # a TrackingConfig
-                composer = composer.for_config(config)
+            if not isinstance(given, EntityLayout):
+                composer = composer.for_config(given)
             elif layout == self.train_entity_layout:
                 composer = residual_composer(self.config.env_id, self.config.env_kwargs)
             else:

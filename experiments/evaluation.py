@@ -227,7 +227,8 @@ def summarize(
     bootstrap_seed: int = 0,
     paired: bool = True,
 ) -> dict[str, Any]:
-    """Window IQMs (with CIs), relative change and probability of improvement vs ``reference``.
+    """Window IQMs (with CIs), relative change and probability of improvement vs ``reference``,
+    and the paired difference of mean returns from it (``return_vs_reference``, with its CI).
 
     ``reference`` names one of the results (e.g. ``"predefined"``); if it is None or absent, only
     the IQMs are computed. All results must share the evaluation seed and size (paired).
@@ -268,6 +269,12 @@ def summarize(
             "final_error_iqm_m": metrics.iqm(res.errors[:, -1]),
             "windows": {},
         }
+        if ref is not None and res is not ref:
+            # the env's reward summed per episode, paired: what the training objective says of the two
+            entry["return_vs_reference"] = metrics.stratified_bootstrap(
+                lambda a, b: (a - b).mean(axis=(1, 2)), [res.returns[:, None], ref.returns[:, None]],
+                reps=reps, confidence=confidence, seed=bootstrap_seed,
+            ).as_dict()
         for label, (first, last) in windows.items():
             w = metrics.window(res.errors, first, last)
             per_step = metrics.per_step_stats(w)

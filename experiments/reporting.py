@@ -57,16 +57,20 @@ def summary_tables(summary: Mapping[str, Any]) -> str:
         "| policy | IQM error after reset (m) | IQM error at the last step (m) | terminated episodes | "
         "terminated by far / near / collision | "
         f"targets lost (> {LOST_THRESHOLD_M:g} m at the last step) | episodes with a tracker collision | mean return |"
+        + (f" return - {ref}, paired |" if ref else "")
     )
-    lines.append("|---|---:|---:|---:|---:|---:|---:|---:|")
+    lines.append("|---|---:|---:|---:|---:|---:|---:|---:|" + ("---:|" if ref else ""))
     for name, entry in summary["policies"].items():
         causes = entry.get("terminated_by")
-        lines.append(
+        row = (
             f"| {name} | {entry['initial_error_iqm_m']:.1f} | {entry['final_error_iqm_m']:.3f} | "
             f"{entry['terminated_episodes']} / {summary['episodes']} | "
             f"{' / '.join(str(v) for v in causes.values()) if causes else '-'} | {100 * entry['lost_target_fraction']:.1f}% | "
             f"{entry['collision_episodes']} | {entry['mean_return']:.1f} |"
         )
+        if ref:
+            row += " (reference) |" if name == ref else f" {_ci(entry.get('return_vs_reference'), '{:.1f}', signed=True)} |"
+        lines.append(row)
     lines.append("")
     return "\n".join(lines)
 

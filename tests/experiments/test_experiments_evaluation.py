@@ -97,6 +97,13 @@ def test_summary_windows_and_reference():
     assert ro["relative_change"]["value"] == pytest.approx(metrics.iqm(w_ro) / metrics.iqm(w_pp) - 1)
     assert ro["probability_of_improvement"]["value"] == pytest.approx(metrics.probability_of_improvement(w_ro, w_pp))
     assert "relative_change" not in s["policies"]["predefined"]["windows"]["steps 3-75"]
+    returns = s["policies"]["reference-orbit"]["return_vs_reference"]
+    assert returns["value"] == pytest.approx(np.mean(results[1].returns - results[0].returns))
+    assert returns["low"] < returns["value"] < returns["high"]
+    assert "return_vs_reference" not in s["policies"]["predefined"]
+    from experiments.reporting import summary_tables
+
+    assert f"{returns['value']:+.1f} [{returns['low']:+.1f}, {returns['high']:+.1f}]" in summary_tables(s)
     with pytest.raises(ValueError, match="not paired"):
         summarize([results[0], evaluate_policy(baseline("straight", CFG), CFG, episodes=16, steps=200, seed=2)])
 
